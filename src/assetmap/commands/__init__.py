@@ -1,0 +1,1 @@
+"""CLI command groups: one module each, exposing ``COMMANDS``; see ``assetmap.cli``."""
