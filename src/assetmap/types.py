@@ -128,6 +128,7 @@ class Slot:
         label_votes: fine label -> accumulated detection score.
         crops: a few best (h, w, 3) uint8 RGB crops of the object.
         last_update: index of the last frame that added points.
+        counts: (N,) int32 number of raw observations merged into each point, or None.
     """
 
     slot_id: int
@@ -138,6 +139,7 @@ class Slot:
     label_votes: dict[str, float] = field(default_factory=dict)
     crops: list[np.ndarray] = field(default_factory=list)
     last_update: int = -1
+    counts: np.ndarray | None = None
 
     @property
     def label(self) -> str | None:
