@@ -1,0 +1,1 @@
+"""The asset library: procedural furniture, the on-disk catalog (GLB + USD), contact sheets."""
