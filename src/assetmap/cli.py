@@ -19,6 +19,7 @@ import tyro
 # Order = order in `assetmap --help`.
 GROUP_MODULES = [
     "assetmap.commands.info",
+    "assetmap.commands.eval",
 ]
 
 
