@@ -58,7 +58,10 @@ def predictions_from_map(scene_map: SceneMap, canon: LabelCanonicalizer | None =
 
 def load_predictions(path: str | Path, canon: LabelCanonicalizer | None = None) -> tuple[SceneMap, list[EvalObject]]:
     """Read ``map.json`` (schema assetmap.map/1); errors name the file."""
-    scene_map = SceneMap.load(path)
+    data = read_json(path, "map file")
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: a map file must hold a JSON object, got {type(data).__name__}")
+    scene_map = SceneMap.from_dict(data, source=str(path))
     return scene_map, predictions_from_map(scene_map, canon)
 
 

@@ -121,7 +121,8 @@ def plot_topdown(
     scale = min(config.px_per_m, config.max_px / float(span.max()))
     pad_l, pad_b, pad_t = 56, 44, 16
     map_w, map_h = int(math.ceil(span[0] * scale)), int(math.ceil(span[1] * scale))
-    W, H = pad_l + map_w + 16 + config.legend_px, max(pad_t + map_h + pad_b, 420)
+    legend_h = (26 if title else 0) + 22 * (len(classes) + 5) + 10 + 17 * (len(classes) + 6)
+    W, H = pad_l + map_w + 16 + config.legend_px, max(pad_t + map_h + pad_b, pad_t + legend_h + 10)
 
     def px(p: np.ndarray) -> tuple[float, float]:
         return (pad_l + (p[0] - lo[0]) * scale, pad_t + (hi[1] - p[1]) * scale)
