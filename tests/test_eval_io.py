@@ -279,3 +279,23 @@ def test_cli_bad_input_is_a_one_line_error(tmp_path, scene):
     bad.write_text("{")
     assert main(["eval", str(map_path), str(bad), "--out", str(tmp_path / "o")]) == 2
     assert not (tmp_path / "o" / "metrics.json").exists()
+
+
+def test_cli_physics_file_and_map_metadata(scene, tmp_path):
+    from assetmap.cli import main
+
+    map_path, seq = scene
+    phys = tmp_path / "phys.json"
+    phys.write_text(json.dumps({"interpenetrating_pairs": 1, "max_penetration_m": 0.004}))
+    out = tmp_path / "o1"
+    assert main(["eval", str(map_path), str(seq), "--out", str(out), "--physics", str(phys)]) == 0
+    assert json.loads((out / "metrics.json").read_text())["physics"]["interpenetrating_pairs"] == 1
+    assert "Physical plausibility" in (out / "tables.md").read_text()
+    # Without --physics, the map's metadata.physics is used.
+    m = SceneMap.load(map_path)
+    m.metadata["physics"] = {"floating_objects": 2}
+    m.save(map_path)
+    r, _, _ = evaluate_files(map_path, seq)
+    assert r.physics == {"floating_objects": 2}
+    phys.write_text("[1, 2]")
+    assert main(["eval", str(map_path), str(seq), "--out", str(tmp_path / "o2"), "--physics", str(phys)]) == 2

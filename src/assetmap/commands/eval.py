@@ -33,8 +33,6 @@ class Eval:
     """Method name for the tables."""
 
     def run(self) -> int:
-        from rich.markdown import Markdown
-
         from assetmap.console import console
         from assetmap.evaluation.inputs import evaluate_files
         from assetmap.evaluation.metrics import EvalConfig
@@ -56,9 +54,50 @@ class Eval:
         report = markdown_report([(scene, self.method, result)], title=f"Evaluation: {scene}")
         atomic_write_text(self.out / "tables.md", report)
         plot_topdown(preds, gts, result, self.out / "topdown.png", title=f"{scene} / {self.method}")
-        console.print(Markdown(report))
-        console.print(f"wrote [bold]{self.out}[/]/metrics.json, tables.md, topdown.png")
+        _print_summary(console, result, f"{scene} / {self.method}")
+        console.print(f"wrote [bold]{self.out}[/]/metrics.json, tables.md (the paper's layout), topdown.png")
         return 0
+
+
+def _print_summary(console, result, title: str) -> None:
+    """A terminal-width view: one row per class, then the consolidated numbers."""
+    from rich.table import Table
+
+    def f(v: float | None, digits: int = 3) -> str:
+        return "–" if v is None else f"{v:.{digits}f}"
+
+    per_class = Table(title=f"{title}: per class")
+    for col in ("class", "mIOU", "sAcc", "rAcc", "#obj", "Scan2CAD", "centroid m", "yaw deg"):
+        per_class.add_column(col, justify="left" if col == "class" else "right")
+    for c, m in result.per_class.items():
+        undefined = m.n_gt == 0
+        per_class.add_row(
+            c + ("*" if m.padded else ""),
+            "–" if undefined else f(m.miou), "–" if undefined else f(m.sacc),
+            "–" if undefined else f(m.racc), m.obj, "–" if undefined else f(m.scan2cad_acc),
+            f(m.centroid_error_m), f(m.yaw_error_deg, 1),
+        )
+    console.print(per_class)
+    overall = Table(title=f"{title}: consolidated")
+    for col in ("", "osR", "osP", "F1"):
+        overall.add_column(col, justify="right")
+    overall.add_row("strict", f(result.osr_strict), f(result.osp_strict), f(result.f1_strict))
+    overall.add_row("relaxed", f(result.osr_relaxed), f(result.osp_relaxed), f(result.f1_relaxed))
+    console.print(overall)
+    console.print(
+        f"mIOU {result.miou:.3f}   Objs {result.objs_str} ({result.objs:.3f})   "
+        f"centroid err {f(result.centroid_error_m)} m   yaw err {f(result.yaw_error_deg, 1)} deg   "
+        f"Scan2CAD acc {result.scan2cad_acc:.3f}"
+    )
+    if any(m.padded for m in result.per_class.values()):
+        console.print(f"* padded by {result.config.door_padding_m:g} m before the tests")
+    if result.physics:
+        phys = Table(title=f"{title}: physical plausibility")
+        phys.add_column("metric")
+        phys.add_column("value", justify="right")
+        for k, v in result.physics.items():
+            phys.add_row(str(k), f"{v:.4g}" if isinstance(v, float) else str(v))
+        console.print(phys)
 
 
 def _scene_name(gt: Path) -> str:
