@@ -10,7 +10,12 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from assetmap.evaluation.inputs import evaluate_files, load_ground_truth, load_predictions
+from assetmap.evaluation.inputs import (
+    evaluate_files,
+    evaluate_map,
+    load_ground_truth,
+    load_predictions,
+)
 from assetmap.evaluation.metrics import EvalConfig, EvalObject, evaluate
 from assetmap.evaluation.plot import GT_MATCHED, GT_UNMATCHED, UNMATCHED_PRED, plot_topdown
 from assetmap.evaluation.tables import (
@@ -299,3 +304,14 @@ def test_cli_physics_file_and_map_metadata(scene, tmp_path):
     assert r.physics == {"floating_objects": 2}
     phys.write_text("[1, 2]")
     assert main(["eval", str(map_path), str(seq), "--out", str(tmp_path / "o2"), "--physics", str(phys)]) == 2
+
+
+def test_evaluate_map_accepts_gt_in_memory(scene):
+    map_path, seq = scene
+    m = SceneMap.load(map_path)
+    data = json.loads((seq / "gt" / "objects.json").read_text())
+    ref, _, gts = evaluate_files(map_path, seq)
+    for gt in (seq, data, data["objects"], gts):
+        r, preds, _ = evaluate_map(m, gt)
+        assert (r.f1_strict, r.miou, r.n_gt) == (ref.f1_strict, ref.miou, ref.n_gt)
+    assert len(preds) == 6

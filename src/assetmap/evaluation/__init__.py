@@ -7,6 +7,8 @@ draws the top-down figure (imported on demand: it needs PIL).
 """
 
 from assetmap.evaluation.inputs import (
+    evaluate_files,
+    evaluate_map,
     load_ground_truth,
     load_predictions,
     parse_ground_truth,
@@ -49,6 +51,8 @@ __all__ = [
     "aggregate",
     "canonical_label",
     "evaluate",
+    "evaluate_files",
+    "evaluate_map",
     "load_ground_truth",
     "load_predictions",
     "markdown_report",

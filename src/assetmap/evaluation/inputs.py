@@ -161,8 +161,32 @@ def evaluate_files(
     """
     config = config or EvalConfig()
     canon = LabelCanonicalizer(config.label_config(), embed)
-    scene_map, preds = load_predictions(map_path, canon)
+    scene_map, _ = load_predictions(map_path, canon)
     gts = load_ground_truth(gt_path, canon)
+    return evaluate_map(scene_map, gts, config, embed, physics)
+
+
+def evaluate_map(
+    scene_map: SceneMap,
+    ground_truth: str | Path | dict | list,
+    config: EvalConfig | None = None,
+    embed: Embedder | None = None,
+    physics: dict[str, Any] | None = None,
+) -> tuple[EvalResult, list[EvalObject], list[EvalObject]]:
+    """Evaluate an in-memory map against GT given as a path, a parsed ``gt/objects.json``
+    dict, a list of its object dicts (e.g. ``Scene.gt_objects()``) or of :class:`EvalObject`.
+
+    Returns the result and the prediction and GT lists it refers to (for plots).
+    """
+    config = config or EvalConfig()
+    canon = LabelCanonicalizer(config.label_config(), embed)
+    preds = predictions_from_map(scene_map, canon)
+    if isinstance(ground_truth, (str, Path)):
+        gts = load_ground_truth(ground_truth, canon)
+    elif isinstance(ground_truth, list) and all(isinstance(g, EvalObject) for g in ground_truth):
+        gts = list(ground_truth)
+    else:
+        gts = parse_ground_truth(ground_truth, "ground truth", canon)
     if physics is None and isinstance(scene_map.metadata.get("physics"), dict):
         physics = scene_map.metadata["physics"]
     return evaluate(preds, gts, config, physics), preds, gts
