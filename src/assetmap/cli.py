@@ -20,6 +20,7 @@ import tyro
 GROUP_MODULES = [
     "assetmap.commands.info",
     "assetmap.commands.eval",
+    "assetmap.commands.convert",
 ]
 
 
