@@ -416,6 +416,15 @@ def _pair_tests(preds: list[EvalObject], gts: list[EvalObject], label: str, conf
     return tests
 
 
+def _best_gt(row: list[PairTest | None]) -> tuple[float, int]:
+    """(IoU, position) of the best-IoU GT in one prediction's row (ties: lower position)."""
+    best = (0.0, -1)
+    for b, t in enumerate(row):
+        if t is not None and (best[1] < 0 or t.iou > best[0]):
+            best = (t.iou, b)
+    return best
+
+
 def _greedy(candidates: list[tuple[float, int, int]]) -> list[tuple[int, int]]:
     """One-to-one assignment by IoU descending (ties: lower pred, then GT position)."""
     used_p: set[int] = set()
@@ -497,7 +506,7 @@ def evaluate(
             continue
 
         # osR: the top n_c predictions by best IoU, assigned greedily to the GTs.
-        best = [max(((t.iou, b) for b, t in enumerate(row) if t is not None), default=(0.0, -1), key=lambda x: (x[0], -x[1])) for row in tests]
+        best = [_best_gt(row) for row in tests]
         ranked = sorted(range(len(P)), key=lambda a: (-best[a][0], a))[:n_gt]
         kept = set(ranked)
         for a, b in _greedy([v for v in valid if v[1] in kept]):
