@@ -21,6 +21,7 @@ GROUP_MODULES = [
     "assetmap.commands.info",
     "assetmap.commands.eval",
     "assetmap.commands.convert",
+    "assetmap.commands.synth",
 ]
 
 

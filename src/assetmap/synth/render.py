@@ -1,0 +1,264 @@
+"""CPU RGB-D rendering of a synthetic scene with Open3D's ``RaycastingScene``.
+
+One geometry per object or structure part; the geometry id of a hit gives the
+instance, its primitive id the per-face colour. RGB is the face colour under a
+simple lighting model (ambient + a soft overhead light + a weak headlight, a mild
+distance falloff, gamma). Glass faces are rendered transparent: the ray goes on to
+the surface behind, whose colour is tinted; the glass surface's own depth is kept,
+so the sensor model can choose what a depth camera would measure there.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from assetmap.geometry.camera import CameraIntrinsics, pixel_rays
+from assetmap.geometry.se3 import check_transform
+
+# Class ids of the class mask (0 = nothing hit).
+CLASS_IDS: dict[str, int] = {
+    "none": 0,
+    "structure": 1,
+    "chair": 2,
+    "table": 3,
+    "door": 4,
+    "storage": 5,
+    "monitor": 6,
+    "other": 7,
+    "clutter": 8,
+}
+
+
+@dataclass
+class RenderMesh:
+    """A triangle mesh in world coordinates, ready to be ray cast.
+
+    Attributes:
+        vertices: (V, 3) float32 world-frame vertices, metres.
+        faces: (F, 3) int32 vertex indices.
+        face_colors: (F, 3) uint8 albedo per face.
+        glass: (F,) bool faces that are transparent glass.
+        instance_id: ground-truth instance id (0 for structure).
+        class_id: entry of ``CLASS_IDS``.
+        name: for logs and debugging.
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    face_colors: np.ndarray
+    glass: np.ndarray
+    instance_id: int = 0
+    class_id: int = 1
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        self.vertices = np.ascontiguousarray(self.vertices, dtype=np.float32)
+        self.faces = np.ascontiguousarray(self.faces, dtype=np.int32)
+        self.face_colors = np.ascontiguousarray(self.face_colors, dtype=np.uint8)[:, :3]
+        self.glass = np.asarray(self.glass, dtype=bool).reshape(-1)
+        n = len(self.faces)
+        if self.vertices.ndim != 2 or self.vertices.shape[1] != 3:
+            raise ValueError(f"RenderMesh {self.name!r}: vertices must be (V, 3), got {self.vertices.shape}")
+        if self.faces.ndim != 2 or self.faces.shape[1] != 3 or n == 0:
+            raise ValueError(f"RenderMesh {self.name!r}: faces must be (F>0, 3), got {self.faces.shape}")
+        if len(self.face_colors) != n or len(self.glass) != n:
+            raise ValueError(f"RenderMesh {self.name!r}: face_colors/glass must have one row per face ({n})")
+        if not np.all(np.isfinite(self.vertices)):
+            raise ValueError(f"RenderMesh {self.name!r}: non-finite vertices")
+
+
+@dataclass
+class RenderConfig:
+    """Lighting of the synthetic RGB."""
+
+    ambient: float = 0.38
+    """Light reaching every surface (fraction of albedo)."""
+    overhead: float = 0.50
+    """Strength of the soft overhead light (Lambert on the face normal)."""
+    headlight: float = 0.22
+    """Strength of a light at the camera (keeps vertical surfaces readable)."""
+    light_direction: tuple[float, float, float] = (0.25, 0.15, 1.0)
+    """World direction towards the overhead light."""
+    falloff_m: float = 9.0
+    """Distance at which the brightness has dropped to half (soft room-scale falloff)."""
+    glass_tint: tuple[float, float, float] = (0.78, 0.86, 0.88)
+    """Multiplier on what is seen through glass."""
+    glass_reflect: float = 0.12
+    """Fraction of a light sky-blue reflection added on glass."""
+    gamma: float = 1.0 / 1.15
+    """Display gamma applied after shading."""
+    background_rgb: tuple[int, int, int] = (18, 18, 20)
+    """Colour where a ray hits nothing."""
+    threads: int = 0
+    """Ray casting threads (0: all cores)."""
+
+
+@dataclass
+class RenderOutput:
+    """One rendered view (ideal sensor).
+
+    Attributes:
+        depth_m: (H, W) float32 z-depth of the first surface, glass included; 0 = no hit.
+        depth_through_m: (H, W) float32 z-depth of the first non-glass surface; 0 = no hit.
+        glass: (H, W) bool pixels whose first surface is glass.
+        rgb: (H, W, 3) uint8 shaded colour.
+        instance: (H, W) uint16 instance id (0 = structure / nothing); a glass pane
+            counts for its owner (a door's glass is the door).
+        class_ids: (H, W) uint8 class of ``CLASS_IDS``.
+        normals_cam: (H, W, 3) float32 camera-frame normals facing the camera (0 = no hit).
+        cos_incidence: (H, W) float32 cosine of the angle between ray and first-surface normal.
+        timings_ms: raycast / shading times of this view.
+    """
+
+    depth_m: np.ndarray
+    depth_through_m: np.ndarray
+    glass: np.ndarray
+    rgb: np.ndarray
+    instance: np.ndarray
+    class_ids: np.ndarray
+    normals_cam: np.ndarray
+    cos_incidence: np.ndarray
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+
+class SceneRenderer:
+    """Render RGB-D, instance and class masks of a set of meshes from camera poses.
+
+    Args:
+        meshes: the scene (structure and objects) in world coordinates.
+        intrinsics: pinhole camera (640x480 D435-like by default upstream).
+        config: lighting.
+    """
+
+    def __init__(self, meshes: list[RenderMesh], intrinsics: CameraIntrinsics, config: RenderConfig | None = None) -> None:
+        import open3d as o3d
+
+        if not meshes:
+            raise ValueError("SceneRenderer: the scene has no meshes")
+        self._o3d = o3d
+        self.config = config or RenderConfig()
+        self.intrinsics = intrinsics
+        self._scene = o3d.t.geometry.RaycastingScene()
+        offsets = [0]
+        inst, cls = [], []
+        for m in meshes:
+            gid = self._scene.add_triangles(
+                o3d.core.Tensor(m.vertices), o3d.core.Tensor(m.faces.astype(np.uint32))
+            )
+            if gid != len(inst):
+                raise RuntimeError("RaycastingScene returned non-sequential geometry ids")
+            offsets.append(offsets[-1] + len(m.faces))
+            inst.append(m.instance_id)
+            cls.append(m.class_id)
+        self._face_offset = np.asarray(offsets[:-1], dtype=np.int64)
+        self._face_colors = np.concatenate([m.face_colors for m in meshes]).astype(np.float32) / 255.0
+        self._face_glass = np.concatenate([m.glass for m in meshes])
+        self._geom_instance = np.asarray(inst, dtype=np.uint16)
+        self._geom_class = np.asarray(cls, dtype=np.uint8)
+        self.n_triangles = int(offsets[-1])
+        self.n_geometries = len(meshes)
+        self._rays_cam = pixel_rays(intrinsics).astype(np.float32)  # z = 1: t_hit is z-depth
+        self._invalid = np.uint32(o3d.t.geometry.RaycastingScene.INVALID_ID)
+        L = np.asarray(self.config.light_direction, dtype=np.float32)
+        self._light = L / np.linalg.norm(L)
+
+    def _cast(self, origins: np.ndarray, directions: np.ndarray) -> dict[str, np.ndarray]:
+        rays = np.concatenate([origins, directions], axis=-1).astype(np.float32)
+        out = self._scene.cast_rays(self._o3d.core.Tensor(rays), nthreads=self.config.threads)
+        return {k: out[k].numpy() for k in ("t_hit", "geometry_ids", "primitive_ids", "primitive_normals")}
+
+    def render(self, T_world_cam: np.ndarray) -> RenderOutput:
+        """Render the view of a camera at ``T_world_cam`` (4, 4), OpenCV axes."""
+        T = check_transform(T_world_cam, "SceneRenderer.render: T_world_cam")
+        cfg = self.config
+        H, W = self.intrinsics.shape
+        t0 = time.perf_counter()
+        R = T[:3, :3].astype(np.float32)
+        dirs = self._rays_cam @ R.T  # (H, W, 3) world, scaled so that t = z-depth
+        origin = np.broadcast_to(T[:3, 3].astype(np.float32), dirs.shape)
+        hit = self._cast(origin, dirs)
+        t_hit = hit["t_hit"]
+        gid = hit["geometry_ids"]
+        pid = hit["primitive_ids"]
+        normals = hit["primitive_normals"]
+        valid = gid != self._invalid
+        face = np.zeros(gid.shape, dtype=np.int64)
+        face[valid] = self._face_offset[gid[valid]] + pid[valid]
+        glass = np.zeros(gid.shape, dtype=bool)
+        glass[valid] = self._face_glass[face[valid]]
+        depth = np.where(valid, t_hit, 0.0).astype(np.float32)
+        instance = np.zeros(gid.shape, dtype=np.uint16)
+        instance[valid] = self._geom_instance[gid[valid]]
+        classes = np.zeros(gid.shape, dtype=np.uint8)
+        classes[valid] = self._geom_class[gid[valid]]
+
+        # Continue rays through glass (up to two panes) to find what is behind.
+        through_t = t_hit.copy()
+        through_gid, through_face, through_n = gid.copy(), face.copy(), normals.copy()
+        pending = np.flatnonzero(glass.ravel())
+        t_acc = t_hit.ravel()[pending].copy()
+        for _ in range(3):
+            if len(pending) == 0:
+                break
+            d = dirs.reshape(-1, 3)[pending]
+            o = origin.reshape(-1, 3)[pending] + d * (t_acc + 1e-3)[:, None]
+            h2 = self._cast(o, d)
+            g2 = h2["geometry_ids"]
+            ok = g2 != self._invalid
+            t2 = np.where(ok, t_acc + 1e-3 + h2["t_hit"], np.inf)
+            f2 = np.zeros(len(pending), dtype=np.int64)
+            f2[ok] = self._face_offset[g2[ok]] + h2["primitive_ids"][ok]
+            through_t.ravel()[pending] = t2
+            through_gid.ravel()[pending] = g2
+            through_face.ravel()[pending] = f2
+            through_n.reshape(-1, 3)[pending] = h2["primitive_normals"]
+            still = ok.copy()
+            still[ok] = self._face_glass[f2[ok]]
+            pending, t_acc = pending[still], t2[still]
+        through_valid = (through_gid != self._invalid) & np.isfinite(through_t)
+        depth_through = np.where(through_valid, through_t, 0.0).astype(np.float32)
+        t1 = time.perf_counter()
+
+        # Shading of the first opaque surface.
+        dir_len = np.linalg.norm(dirs, axis=-1)
+        n = _facing(through_n, dirs)
+        head = np.clip(np.abs(np.einsum("hwc,hwc->hw", n, dirs)) / dir_len, 0.0, 1.0)
+        # Downward-facing surfaces (table undersides) get ambient and headlight only.
+        over = np.clip(n @ self._light, 0.0, 1.0)
+        light = cfg.ambient + cfg.overhead * over + cfg.headlight * head
+        dist = np.where(through_valid, through_t * dir_len, 0.0)
+        light = light * (1.0 / (1.0 + (dist / cfg.falloff_m) ** 2))
+        albedo = np.zeros((H, W, 3), dtype=np.float32)
+        albedo[through_valid] = self._face_colors[through_face[through_valid]]
+        rgb = albedo * light[..., None]
+        if glass.any():
+            tint = np.asarray(cfg.glass_tint, dtype=np.float32)
+            sky = np.asarray([0.80, 0.88, 0.95], dtype=np.float32)
+            rgb[glass] = rgb[glass] * tint * (1.0 - cfg.glass_reflect) + cfg.glass_reflect * sky
+        rgb = np.clip(rgb, 0.0, 1.0) ** cfg.gamma
+        rgb8 = (rgb * 255.0 + 0.5).astype(np.uint8)
+        rgb8[~through_valid & ~glass] = np.asarray(cfg.background_rgb, dtype=np.uint8)
+        n_first = _facing(normals, dirs)
+        normals_cam = np.where(valid[..., None], n_first @ R, 0.0).astype(np.float32)
+        cos_inc = np.where(valid, np.abs(np.einsum("hwc,hwc->hw", n_first, dirs)) / dir_len, 0.0)
+        t2_ = time.perf_counter()
+        return RenderOutput(
+            depth_m=depth,
+            depth_through_m=depth_through,
+            glass=glass,
+            rgb=rgb8,
+            instance=instance,
+            class_ids=classes,
+            normals_cam=normals_cam,
+            cos_incidence=cos_inc.astype(np.float32),
+            timings_ms={"raycast": (t1 - t0) * 1e3, "shading": (t2_ - t1) * 1e3},
+        )
+
+
+def _facing(normals: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+    """(H, W, 3) normals flipped, where needed, to face against the viewing rays."""
+    back = np.einsum("hwc,hwc->hw", normals, dirs) > 0
+    return np.where(back[..., None], -normals, normals)

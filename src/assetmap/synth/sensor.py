@@ -1,0 +1,289 @@
+"""A RealSense D435-like sensor model applied to ideal renders, and odometry drift.
+
+Every effect is switchable in ``SensorConfig``; ``SensorConfig.clean()`` turns them all
+off (the ideal sensor the tests use).
+
+Depth noise model (active stereo): the depth error of a stereo camera grows with the
+square of range, ``sigma_z = z^2 * subpixel / (f * baseline)``. With the D435's
+50 mm baseline, a 615 px focal length and 0.08 px sub-pixel disparity noise this is
+about ``0.0026 z^2`` m; a floor of 1 mm covers the near range::
+
+    sigma(z) = depth_sigma0_m + depth_sigma_k * z^2          (metres)
+
+giving 1.6 mm at 0.5 m, 1.1 cm at 2 m and 4.3 cm at 4 m.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, replace
+
+import numpy as np
+from scipy import ndimage
+
+from assetmap.geometry.se3 import check_transform, rot_z, wrap_angle, yaw_of
+from assetmap.synth.render import RenderOutput
+
+
+@dataclass
+class SensorConfig:
+    """What the simulated depth camera and odometry get wrong."""
+
+    depth_noise: bool = True
+    """Add range-dependent Gaussian depth noise."""
+    depth_sigma0_m: float = 0.001
+    """Noise floor, metres."""
+    depth_sigma_k: float = 0.0026
+    """Quadratic noise coefficient, metres per metre squared (sigma = sigma0 + k z^2)."""
+    range_limits: bool = True
+    """Invalidate depth outside [min_range_m, max_range_m]."""
+    min_range_m: float = 0.2
+    """Minimum measurable depth, metres."""
+    max_range_m: float = 6.0
+    """Maximum measurable depth, metres."""
+    holes: bool = True
+    """Random dropout, blob-shaped holes and dropout at grazing angles."""
+    dropout_prob: float = 0.004
+    """Probability of an isolated invalid pixel."""
+    blobs_per_frame: float = 2.5
+    """Mean number of blob holes per frame (Poisson)."""
+    blob_radius_px: tuple[float, float] = (3.0, 14.0)
+    """Range of blob radii, pixels."""
+    grazing_deg: float = 82.0
+    """Incidence angle beyond which depth drops out (with growing probability)."""
+    flying_pixels: bool = True
+    """Mixed foreground/background depths at depth edges."""
+    flying_prob: float = 0.35
+    """Probability that an edge pixel reads a mix of its neighbours."""
+    edge_jump_m: float = 0.10
+    """Depth jump to a neighbour that makes a pixel an edge pixel, metres."""
+    glass: bool = True
+    """No valid depth on glass, except patches that read the surface behind it."""
+    glass_behind_prob: float = 0.15
+    """Fraction of glass pixels (in patches) reading the depth behind the pane."""
+    rgb_noise: bool = True
+    """Shot + read noise and vignetting on RGB."""
+    rgb_read_sigma: float = 1.8
+    """Read noise, 8-bit levels."""
+    rgb_shot_gain: float = 0.12
+    """Shot noise: variance grows as gain x level."""
+    vignetting: float = 0.22
+    """Brightness lost at the image corners."""
+    motion_blur: bool = True
+    """Blur RGB along the image motion during the exposure."""
+    exposure_s: float = 0.012
+    """Exposure time for motion blur, seconds."""
+    odometry_noise: bool = True
+    """Drift on the poses handed to the mapper (ground truth saved separately)."""
+    odom_trans_frac: float = 0.01
+    """Translation drift, fraction of the distance travelled (1 sigma)."""
+    odom_yaw_deg_per_m: float = 0.4
+    """Yaw drift per metre travelled, degrees (1 sigma)."""
+    odom_yaw_frac: float = 0.01
+    """Yaw drift as a fraction of the yaw turned (1 sigma)."""
+
+    @classmethod
+    def clean(cls) -> SensorConfig:
+        """The ideal sensor: exact depth everywhere (glass measured at its surface), no noise."""
+        switches = {f.name: False for f in fields(cls) if f.type in ("bool", bool)}
+        return cls(**switches)
+
+    def with_(self, **changes) -> SensorConfig:
+        return replace(self, **changes)
+
+
+def depth_sigma(z_m: np.ndarray, config: SensorConfig) -> np.ndarray:
+    """Standard deviation (metres) of the depth noise at depth ``z_m``."""
+    z = np.asarray(z_m, dtype=np.float64)
+    return config.depth_sigma0_m + config.depth_sigma_k * z * z
+
+
+class SensorModel:
+    """Turn ideal renders into RealSense-like RGB-D.
+
+    Args:
+        config: the effects to apply.
+    """
+
+    def __init__(self, config: SensorConfig | None = None) -> None:
+        self.config = config or SensorConfig()
+
+    def depth(self, render: RenderOutput, rng: np.random.Generator) -> np.ndarray:
+        """(H, W) float32 measured depth, metres, 0 = invalid."""
+        cfg = self.config
+        depth = render.depth_m.astype(np.float32).copy()
+        H, W = depth.shape
+        valid = depth > 0
+        if cfg.glass and render.glass.any():
+            # IR passes glass: mostly no match, in patches the surface behind is seen.
+            behind = _blob_field(render.glass.shape, rng, sigma_px=6.0) < cfg.glass_behind_prob
+            g = render.glass
+            depth[g] = np.where(behind[g], render.depth_through_m[g], 0.0)
+            valid = depth > 0
+        if cfg.flying_pixels:
+            depth = _flying_pixels(depth, valid, cfg, rng)
+            valid = depth > 0
+        if cfg.depth_noise:
+            noise = rng.standard_normal((H, W)).astype(np.float32)
+            depth = np.where(valid, depth + noise * depth_sigma(depth, cfg).astype(np.float32), 0.0)
+            depth = np.where(depth > 0, depth, 0.0)
+        if cfg.holes:
+            drop = rng.random((H, W)) < cfg.dropout_prob
+            inc = np.degrees(np.arccos(np.clip(render.cos_incidence, 0.0, 1.0)))
+            over = np.clip((inc - cfg.grazing_deg) / (90.0 - cfg.grazing_deg), 0.0, 1.0)
+            drop |= rng.random((H, W)) < over
+            drop |= _blob_holes((H, W), cfg, rng)
+            depth[drop] = 0.0
+        if cfg.range_limits:
+            depth[(depth < cfg.min_range_m) | (depth > cfg.max_range_m)] = 0.0
+        return depth.astype(np.float32)
+
+    def rgb(
+        self, render: RenderOutput, rng: np.random.Generator, blur_px: np.ndarray | None = None
+    ) -> np.ndarray:
+        """(H, W, 3) uint8 measured colour.
+
+        Args:
+            render: the ideal view.
+            rng: noise source.
+            blur_px: (2,) image motion (du, dv) during the exposure, pixels; see
+                ``image_motion_px``. None: no motion blur.
+        """
+        cfg = self.config
+        img = render.rgb.astype(np.float32)
+        if cfg.motion_blur and blur_px is not None:
+            img = _motion_blur(img, np.asarray(blur_px, dtype=np.float64))
+        if cfg.rgb_noise:
+            H, W = img.shape[:2]
+            yy, xx = np.mgrid[0:H, 0:W].astype(np.float32)
+            r2 = ((xx - W / 2) / (W / 2)) ** 2 + ((yy - H / 2) / (H / 2)) ** 2
+            img *= (1.0 - cfg.vignetting * r2 / 2.0)[..., None]
+            sigma = np.sqrt(cfg.rgb_read_sigma**2 + cfg.rgb_shot_gain * np.clip(img, 0, None))
+            img += sigma * rng.standard_normal(img.shape).astype(np.float32)
+        return np.clip(img + 0.5, 0, 255).astype(np.uint8)
+
+    def image_motion_px(self, T_prev: np.ndarray, T_cur: np.ndarray, dt_s: float, fx: float) -> np.ndarray:
+        """(2,) pixels the image centre moves during one exposure, from the camera's rotation."""
+        R_rel = T_prev[:3, :3].T @ T_cur[:3, :3]  # rotation in the previous camera frame
+        rvec = _log_so3(R_rel) / max(dt_s, 1e-6)  # rad/s, camera axes
+        # Rotation about camera y (yaw) moves the image along u; about x (pitch) along v.
+        return np.array([rvec[1], -rvec[0]]) * fx * self.config.exposure_s
+
+
+def _log_so3(R: np.ndarray) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_matrix(R).as_rotvec()
+
+
+def _blob_field(shape: tuple[int, int], rng: np.random.Generator, sigma_px: float) -> np.ndarray:
+    """Smooth random field with uniform marginals in [0, 1] (for patchy masks)."""
+    H, W = shape
+    s = 4
+    small = rng.standard_normal((H // s + 2, W // s + 2))
+    small = ndimage.gaussian_filter(small, sigma_px / s)
+    big = ndimage.zoom(small, s, order=1)[:H, :W]
+    ranks = np.argsort(np.argsort(big.ravel()))
+    return (ranks / max(big.size - 1, 1)).reshape(H, W)
+
+
+def _blob_holes(shape: tuple[int, int], cfg: SensorConfig, rng: np.random.Generator) -> np.ndarray:
+    H, W = shape
+    mask = np.zeros(shape, dtype=bool)
+    for _ in range(rng.poisson(cfg.blobs_per_frame)):
+        cy, cx = rng.uniform(0, H), rng.uniform(0, W)
+        ry = rng.uniform(*cfg.blob_radius_px)
+        rx = ry * rng.uniform(0.5, 2.0)
+        y0, y1 = int(max(cy - ry, 0)), int(min(cy + ry + 1, H))
+        x0, x1 = int(max(cx - rx, 0)), int(min(cx + rx + 1, W))
+        if y1 <= y0 or x1 <= x0:
+            continue
+        yy, xx = np.mgrid[y0:y1, x0:x1]
+        jitter = rng.uniform(0.7, 1.0, size=yy.shape)
+        mask[y0:y1, x0:x1] |= ((yy - cy) / ry) ** 2 + ((xx - cx) / rx) ** 2 <= jitter
+    return mask
+
+
+def _flying_pixels(depth: np.ndarray, valid: np.ndarray, cfg: SensorConfig, rng: np.random.Generator) -> np.ndarray:
+    """Edge pixels read a random mix of their depth and a neighbour's (or drop out)."""
+    d = np.where(valid, depth, np.nan)
+    out = depth.copy()
+    H, W = depth.shape
+    # Largest depth jump to the 4-neighbours, and the neighbour's depth.
+    best_jump = np.zeros_like(depth)
+    other = np.zeros_like(depth)
+    for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0)):
+        nb = np.full_like(d, np.nan)
+        ys = slice(max(dy, 0), H + min(dy, 0))
+        yd = slice(max(-dy, 0), H + min(-dy, 0))
+        xs = slice(max(dx, 0), W + min(dx, 0))
+        xd = slice(max(-dx, 0), W + min(-dx, 0))
+        nb[yd, xd] = d[ys, xs]
+        jump = np.abs(nb - d)
+        jump = np.where(np.isfinite(jump), jump, 0.0)
+        better = jump > best_jump
+        best_jump = np.where(better, jump, best_jump)
+        other = np.where(better, nb, other)
+    edge = valid & (best_jump > cfg.edge_jump_m)
+    fly = edge & (rng.random(depth.shape) < cfg.flying_prob)
+    t = rng.uniform(0.15, 0.85, size=depth.shape).astype(np.float32)
+    out[fly] = (1 - t[fly]) * depth[fly] + t[fly] * other[fly]
+    return out
+
+
+def _motion_blur(img: np.ndarray, motion: np.ndarray) -> np.ndarray:
+    """Average of shifted copies along the motion vector (clamped at the borders)."""
+    length = float(np.hypot(*motion))
+    n = int(min(np.ceil(length), 15))
+    if n < 1:
+        return img
+    acc = np.zeros_like(img)
+    H, W = img.shape[:2]
+    for k in range(n + 1):
+        f = k / n - 0.5
+        du, dv = int(round(f * motion[0])), int(round(f * motion[1]))
+        ys = np.clip(np.arange(H) + dv, 0, H - 1)
+        xs = np.clip(np.arange(W) + du, 0, W - 1)
+        acc += img[ys][:, xs]
+    return acc / (n + 1)
+
+
+def odometry_poses(T_world_cam_gt: np.ndarray, config: SensorConfig, rng: np.random.Generator) -> np.ndarray:
+    """(N, 4, 4) odometry poses: the ground truth with planar drift accumulated step by step.
+
+    Like a legged robot's odometry fused with an IMU, the drift is in x, y and yaw only
+    (gravity keeps roll, pitch and height right). Each step's error has a standard
+    deviation proportional to the distance travelled and the yaw turned in that step.
+    The first pose is exact.
+    """
+    T_gt = np.asarray(T_world_cam_gt, dtype=np.float64)
+    if T_gt.ndim != 3 or T_gt.shape[1:] != (4, 4):
+        raise ValueError(f"odometry_poses: expected (N, 4, 4) poses, got {T_gt.shape}")
+    for i in range(len(T_gt)):
+        check_transform(T_gt[i], f"odometry_poses: pose {i}")
+    if not config.odometry_noise or len(T_gt) < 2:
+        return T_gt.copy()
+    # Drift transform D_k: T_odom_k = D_k @ T_gt_k, D a planar rigid motion.
+    out = np.empty_like(T_gt)
+    out[0] = T_gt[0]
+    D = np.eye(4)
+    for k in range(1, len(T_gt)):
+        dist = float(np.linalg.norm(T_gt[k, :2, 3] - T_gt[k - 1, :2, 3]))
+        dyaw = abs(float(wrap_angle(yaw_of(_heading(T_gt[k])) - yaw_of(_heading(T_gt[k - 1])))))
+        sig_t = config.odom_trans_frac * dist
+        sig_y = np.radians(config.odom_yaw_deg_per_m) * dist + config.odom_yaw_frac * dyaw
+        dxy = rng.normal(0.0, sig_t, size=2)
+        dpsi = rng.normal(0.0, sig_y)
+        # The error enters at the current robot position: rotate about it, then shift.
+        p = (D @ T_gt[k])[:3, 3]
+        E = np.eye(4)
+        E[:3, :3] = rot_z(dpsi)
+        E[:3, 3] = p - rot_z(dpsi) @ p + np.r_[dxy, 0.0]
+        D = E @ D
+        out[k] = D @ T_gt[k]
+    return out
+
+
+def _heading(T_world_cam: np.ndarray) -> np.ndarray:
+    """Rotation whose x axis is the camera's optical axis projected on the floor."""
+    z = T_world_cam[:3, 2]
+    return rot_z(float(np.arctan2(z[1], z[0])))
