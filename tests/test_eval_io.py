@@ -222,7 +222,7 @@ def test_class_without_gt_shows_a_dash_and_is_left_out_of_means():
 def test_physics_table_only_when_present():
     r = _result(0.1)
     assert "Physical plausibility" not in markdown_report([("o", "m", r)])
-    r.physics = {"interpenetrating_pairs": 3, "max_penetration_m": 0.012}
+    r.physics = {"n_interpenetrating_pairs": 3, "max_penetration_m": 0.012}
     md = markdown_report([("o", "m", r)])
     assert "Physical plausibility" in md and "0.012" in md and "3.000" in md
 
@@ -315,3 +315,22 @@ def test_evaluate_map_accepts_gt_in_memory(scene):
         r, preds, _ = evaluate_map(m, gt)
         assert (r.f1_strict, r.miou, r.n_gt) == (ref.f1_strict, ref.miou, ref.n_gt)
     assert len(preds) == 6
+
+
+def test_physics_table_reads_settle_report_layout():
+    r = _result(0.1)
+    r.physics = {
+        "before": {"n_interpenetrating_pairs": 4, "max_penetration_m": 0.05, "n_floating": 1,
+                   "max_support_gap_m": 0.03, "interpenetrating_pairs": [{"a": 1, "b": 2, "depth_m": 0.05}]},
+        "after": {"n_interpenetrating_pairs": 0, "max_penetration_m": 0.002, "n_floating": 0,
+                  "max_support_gap_m": 0.004},
+        "settle": {"mean_displacement_m": 0.031, "at_rest": True},
+    }
+    md = markdown_report([("o", "m", r), ("o", "seeds", aggregate([r, r]))])
+    table = md.split("## Physical plausibility")[1]
+    header = table.strip().splitlines()[0]
+    assert header.startswith("| Scene | Method | interpenetrating pairs | max penetration (m)")
+    assert "pairs before settling" in header and "mean settle displacement (m)" in header
+    row = table.strip().splitlines()[2]
+    assert "| 0.002 |" in row and "| 4.000 |" in row and "| 0.031 |" in row
+    assert "0.031 ± 0.000" in table

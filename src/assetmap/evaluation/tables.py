@@ -99,10 +99,32 @@ def _flatten(d: dict[str, Any]) -> dict[str, float | None]:
         out[f"{c}/n_gt"] = m["n_gt"]
         for k in _CLASS_KEYS:
             out[f"{c}/{k}"] = m.get(k) if m["n_gt"] > 0 else None
-    for k, v in (d.get("physics") or {}).items():
-        if isinstance(v, (int, float)) and not isinstance(v, bool):
-            out[f"physics/{k}"] = float(v)
+    out.update(_flatten_numbers(d.get("physics") or {}, "physics/"))
     return out
+
+
+def _flatten_numbers(d: dict[str, Any], prefix: str) -> dict[str, float]:
+    """Numbers of a nested dict under dotted keys (lists and booleans skipped)."""
+    out: dict[str, float] = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten_numbers(v, f"{prefix}{k}."))
+        elif isinstance(v, (int, float)) and not isinstance(v, bool):
+            out[f"{prefix}{k}"] = float(v)
+    return out
+
+
+# The plausibility numbers METRICS.md asks for, by the keys of assetmap.physics.plausibility
+# (flat, or nested as settle_report's "before" / "after" / "settle").
+_PHYSICS_COLUMNS = [
+    ("interpenetrating pairs", ("after.n_interpenetrating_pairs", "n_interpenetrating_pairs")),
+    ("max penetration (m)", ("after.max_penetration_m", "max_penetration_m")),
+    ("floating", ("after.n_floating", "n_floating")),
+    ("max support gap (m)", ("after.max_support_gap_m", "max_support_gap_m")),
+    ("pairs before settling", ("before.n_interpenetrating_pairs",)),
+    ("floating before settling", ("before.n_floating",)),
+    ("mean settle displacement (m)", ("settle.mean_displacement_m", "mean_displacement_m")),
+]
 
 
 def summarize(result: EvalResult | dict) -> RunSummary:
@@ -228,15 +250,27 @@ def beyond_table(rows: Sequence[Row]) -> str:
 
 
 def physics_table(rows: Sequence[Row]) -> str:
-    """Physical plausibility (numbers from ``physics``), or '' when no row has any."""
+    """Physical plausibility (from ``physics``), or '' when no row has any.
+
+    Shows the METRICS.md numbers when the dict has assetmap.physics.plausibility's keys
+    (after settling when both states are given), else every number in it.
+    """
     sums = [(scene, method, _summary(r)) for scene, method, r in rows]
-    keys: list[str] = []
-    for _, _, s in sums:
-        keys.extend(k for k in s.stats if k.startswith("physics/") and k not in keys)
-    if not keys:
+    present = {k for _, _, s in sums for k in s.stats if k.startswith("physics/")}
+    if not present:
         return ""
-    header = ["Scene", "Method"] + [k.removeprefix("physics/") for k in keys]
-    body = [[scene, method] + [s.get(k).fmt() for k in keys] for scene, method, s in sums]
+    columns = []
+    for title, candidates in _PHYSICS_COLUMNS:
+        key = next((f"physics/{c}" for c in candidates if f"physics/{c}" in present), None)
+        if key is not None:
+            columns.append((title, key))
+    if not columns:
+        ordered: list[str] = []
+        for _, _, s in sums:
+            ordered.extend(k for k in s.stats if k.startswith("physics/") and k not in ordered)
+        columns = [(k.removeprefix("physics/"), k) for k in ordered]
+    header = ["Scene", "Method"] + [title for title, _ in columns]
+    body = [[scene, method] + [s.get(k).fmt() for _, k in columns] for scene, method, s in sums]
     return _markdown(header, body)
 
 
