@@ -176,9 +176,15 @@ def _ransac_plane(
     best = int(np.argmax(counts))
     if counts[best] < cfg.min_inliers:
         return None
-    inl = np.abs(pts @ normals[best] - offsets[best]) < cfg.inlier_m
-    # Least-squares refinement on the inliers (twice: the set shrinks to the true plane).
-    for _ in range(2):
+    return _refine(pts, normals[best], float(offsets[best]), prior_up, cfg)
+
+
+def _refine(
+    pts: np.ndarray, nrm: np.ndarray, off: float, prior_up: np.ndarray, cfg: GravityConfig
+) -> tuple[np.ndarray, float, np.ndarray]:
+    """Least-squares plane on the inliers, repeated so that the inlier set settles."""
+    inl = np.abs(pts @ nrm - off) < cfg.inlier_m
+    for _ in range(3):
         q = pts[inl]
         centroid = q.mean(axis=0)
         _, _, vt = np.linalg.svd(q - centroid, full_matrices=False)
@@ -237,7 +243,10 @@ def estimate_gravity(
         )
     biggest = max(p[2] for p in candidates)
     floor = min((p for p in candidates if p[2] >= biggest / 3), key=lambda p: p[1])
-    nrm, off, count, _ = floor
+    # Refit on all the points: the low-point cut along the prior up would clip the
+    # upper half of a noisy or slightly tilted floor and bias it down.
+    nrm, off, inl = _refine(pts, floor[0], floor[1], prior_up, cfg)
+    count = int(inl.sum())
     # Offsets are along each plane's own normal; they are comparable because all normals
     # lie within max_tilt of the prior, and the lowest is the floor.
     est = gravity_from_up(nrm, off, cfg, n_inliers=count, method="floor")
