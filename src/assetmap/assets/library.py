@@ -59,7 +59,16 @@ def _face_colors(g: trimesh.Trimesh) -> np.ndarray:
     vis = g.visual
     try:
         if vis.kind == "texture":
-            vis = vis.to_color()
+            mat = vis.material
+            image = getattr(mat, "baseColorTexture", None) or getattr(mat, "image", None)
+            if vis.uv is not None and image is not None:
+                vc = np.asarray(vis.to_color().vertex_colors, dtype=np.uint8)
+                if vc.shape == (len(g.vertices), 4):
+                    return trimesh.visual.color.vertex_to_face_color(vc, g.faces).astype(np.uint8)
+            main = np.asarray(getattr(mat, "main_color", [180, 180, 180, 255]), dtype=np.float64).reshape(-1)[:4]
+            if isinstance(mat, trimesh.visual.material.PBRMaterial):
+                main[:3] = _linear_to_srgb(main[:3] / 255.0) * 255.0  # glTF factors are linear
+            return np.tile(np.clip(main, 0, 255).round().astype(np.uint8), (len(g.faces), 1))
         if vis.kind in ("face", "vertex"):
             fc = np.asarray(vis.face_colors, dtype=np.uint8)
             if fc.shape == (len(g.faces), 4):
@@ -67,6 +76,12 @@ def _face_colors(g: trimesh.Trimesh) -> np.ndarray:
     except Exception:  # trimesh visuals raise many types on odd materials
         log.debug("could not convert visual of %s to colours", g, exc_info=True)
     return np.tile(np.array([180, 180, 180, 255], dtype=np.uint8), (len(g.faces), 1))
+
+
+def _linear_to_srgb(c: np.ndarray) -> np.ndarray:
+    """Linear RGB in [0, 1] to display sRGB in [0, 1]."""
+    c = np.clip(c, 0.0, 1.0)
+    return np.where(c <= 0.0031308, 12.92 * c, 1.055 * np.power(c, 1 / 2.4) - 0.055)
 
 
 def _scene_to_mesh(loaded: trimesh.Scene | trimesh.Trimesh, path: Path) -> trimesh.Trimesh:
