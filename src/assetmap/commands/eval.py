@@ -95,8 +95,10 @@ def _print_summary(console, result, title: str) -> None:
         phys = Table(title=f"{title}: physical plausibility")
         phys.add_column("metric")
         phys.add_column("value", justify="right")
-        for k, v in result.physics.items():
-            phys.add_row(str(k), f"{v:.4g}" if isinstance(v, float) else str(v))
+        from assetmap.evaluation.tables import flatten_numbers
+
+        for k, v in flatten_numbers(result.physics).items():
+            phys.add_row(k, f"{v:.4g}")
         console.print(phys)
 
 

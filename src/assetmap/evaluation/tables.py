@@ -99,16 +99,16 @@ def _flatten(d: dict[str, Any]) -> dict[str, float | None]:
         out[f"{c}/n_gt"] = m["n_gt"]
         for k in _CLASS_KEYS:
             out[f"{c}/{k}"] = m.get(k) if m["n_gt"] > 0 else None
-    out.update(_flatten_numbers(d.get("physics") or {}, "physics/"))
+    out.update(flatten_numbers(d.get("physics") or {}, "physics/"))
     return out
 
 
-def _flatten_numbers(d: dict[str, Any], prefix: str) -> dict[str, float]:
+def flatten_numbers(d: dict[str, Any], prefix: str = "") -> dict[str, float]:
     """Numbers of a nested dict under dotted keys (lists and booleans skipped)."""
     out: dict[str, float] = {}
     for k, v in d.items():
         if isinstance(v, dict):
-            out.update(_flatten_numbers(v, f"{prefix}{k}."))
+            out.update(flatten_numbers(v, f"{prefix}{k}."))
         elif isinstance(v, (int, float)) and not isinstance(v, bool):
             out[f"{prefix}{k}"] = float(v)
     return out
