@@ -143,3 +143,14 @@ def test_aligned_source_applies_the_transform_to_every_pose():
         assert g.depth_m is f.depth_m or np.array_equal(g.depth_m, f.depth_m)
     with pytest.raises(ValueError, match="T_world_source"):
         AlignedSource(_ListSource(frames), np.zeros((4, 4)))
+
+
+def test_recorded_transform_of_aligned_and_converted_sources():
+    from assetmap.io.gravity import recorded_T_world_source
+
+    T = make_transform(Rotation.from_euler("x", 30, degrees=True).as_matrix(), [0, 0, -0.5])
+    src = _ListSource([])
+    np.testing.assert_array_equal(recorded_T_world_source(src), np.eye(4))
+    np.testing.assert_allclose(recorded_T_world_source(AlignedSource(src, T)), T)
+    src.metadata = {"gravity": {"T_world_source": T.tolist()}}  # as FolderSource exposes it
+    np.testing.assert_allclose(recorded_T_world_source(src), T)

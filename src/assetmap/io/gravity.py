@@ -290,3 +290,18 @@ class AlignedSource:
     def __iter__(self) -> Iterator[Frame]:
         for f in self.source:
             yield dataclasses.replace(f, T_world_cam=self.T_world_source @ f.T_world_cam)
+
+
+def recorded_T_world_source(source: FrameSource) -> np.ndarray:
+    """The gravity transform a source's poses carry, for ``SceneMap.T_world_source``.
+
+    An ``AlignedSource`` gives its own; a folder written by ``assetmap convert
+    --align-gravity`` has it in ``sequence.json`` under ``metadata.gravity``; anything
+    else is taken as already in its own z-up frame (identity).
+    """
+    if isinstance(source, AlignedSource):
+        return source.T_world_source.copy()
+    gravity = (getattr(source, "metadata", None) or {}).get("gravity")
+    if isinstance(gravity, dict) and "T_world_source" in gravity:
+        return check_transform(gravity["T_world_source"], f"{getattr(source, 'path', 'source')}: metadata.gravity.T_world_source")
+    return np.eye(4)
