@@ -338,6 +338,11 @@ class AssetLibrary:
     def ids(self) -> list[str]:
         return [a.asset_id for a in self.assets]
 
+    def entry(self, asset_id: str) -> dict[str, Any]:
+        """The asset's catalog entry (a copy): paths, extents, counts, hash, source, params."""
+        self[asset_id]
+        return json.loads(json.dumps(self._entries[asset_id]))
+
     def by_category(self, category: str) -> list[Asset]:
         return [a for a in self.assets if a.category == category]
 
