@@ -22,6 +22,7 @@ GROUP_MODULES = [
     "assetmap.commands.eval",
     "assetmap.commands.convert",
     "assetmap.commands.synth",
+    "assetmap.commands.assets",
 ]
 
 
