@@ -76,7 +76,7 @@ def depth_m(k: int) -> np.ndarray:
 def write_bag(
     path: Path, *, ros1: bool = False, n: int = 8, fps: float = 5.0, rgb: str = "rgb8",
     depth: str = "16UC1", depth_offset: float = 0.004, poses: str = "tf", realsense: bool = False,
-    depth_units: float = 0.001, info: bool = True,
+    depth_units: float = 0.001, info: bool = True, half_depth: bool = False,
 ) -> Path:
     """A small bag: colour + depth at ``fps``, camera info, TF tree map->odom->base->optical."""
     from rosbags.typesys import Stores, get_typestore
@@ -104,10 +104,14 @@ def write_bag(
         rgb_t = "/camera/color/image_raw" + ("/compressed" if rgb in ("jpeg", "png") else "")
         depth_t = "/camera/aligned_depth_to_color/image_raw" + ("/compressedDepth" if depth == "compressedDepth" else "")
         info_t = "/camera/color/camera_info"
+    dcam, Kd = cam, K
+    if half_depth:  # an unaligned depth camera: half resolution, its own optical frame
+        depth_t, dcam, Kd = "/camera/depth/image_rect_raw", "camera_depth_optical_frame", K.scaled(0.5)
     with writer:
         c_rgb = writer.add_connection(rgb_t, G["sensor_msgs/msg/CompressedImage" if rgb in ("jpeg", "png") else "sensor_msgs/msg/Image"].__msgtype__, typestore=ts)
         c_depth = writer.add_connection(depth_t, G["sensor_msgs/msg/CompressedImage" if depth == "compressedDepth" else "sensor_msgs/msg/Image"].__msgtype__, typestore=ts)
         c_info = writer.add_connection(info_t, "sensor_msgs/msg/CameraInfo", typestore=ts) if info else None
+        c_dinfo = writer.add_connection("/camera/depth/camera_info", "sensor_msgs/msg/CameraInfo", typestore=ts) if half_depth else None
         c_tf = writer.add_connection("/tf", "tf2_msgs/msg/TFMessage", typestore=ts) if poses == "tf" else None
         c_tfs = writer.add_connection("/tf_static", "tf2_msgs/msg/TFMessage", typestore=ts) if poses in ("tf", "odom") else None
         c_odom = writer.add_connection("/odom", "nav_msgs/msg/Odometry", typestore=ts) if poses == "odom" else None
@@ -126,18 +130,20 @@ def write_bag(
             w(c_tfs, t0, tfm(transforms=[
                 _tfs(ts, t0, "map", "odom", make_transform(None, [1.0, 2.0, 0.0]), ros1),
                 _tfs(ts, t0, "base_link", "camera_color_optical_frame", T_BASE_OPTICAL, ros1),
+                _tfs(ts, t0, "camera_color_optical_frame", "camera_depth_optical_frame", make_transform(None, [-0.015, 0, 0]), ros1),
             ]))
-        if info:
-            kk = [K.fx, 0, K.cx, 0, K.fy, K.cy, 0, 0, 1]
-            pp = [K.fx, 0, K.cx, 0, 0, K.fy, K.cy, 0, 0, 0, 1, 0]
+        for conn, Ki, frame in ((c_info, K, cam), (c_dinfo, Kd, dcam)):
+            if conn is None:
+                continue
+            kk = [Ki.fx, 0, Ki.cx, 0, Ki.fy, Ki.cy, 0, 0, 1]
+            pp = [Ki.fx, 0, Ki.cx, 0, 0, Ki.fy, Ki.cy, 0, 0, 0, 1, 0]
             roi = G["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
-            if ros1:
-                ci = G["sensor_msgs/msg/CameraInfo"](header=_header(ts, t0, cam, ros1), height=H, width=W, distortion_model="plumb_bob",
-                                                     D=np.zeros(5), K=np.array(kk, float), R=np.eye(3).ravel(), P=np.array(pp, float), binning_x=0, binning_y=0, roi=roi)
-            else:
-                ci = G["sensor_msgs/msg/CameraInfo"](header=_header(ts, t0, cam, ros1), height=H, width=W, distortion_model="plumb_bob",
-                                                     d=np.zeros(5), k=np.array(kk, float), r=np.eye(3).ravel(), p=np.array(pp, float), binning_x=0, binning_y=0, roi=roi)
-            w(c_info, t0, ci)
+            arrays = {"D": np.zeros(5), "K": np.array(kk, float), "R": np.eye(3).ravel(), "P": np.array(pp, float)}
+            if not ros1:
+                arrays = {k.lower(): v for k, v in arrays.items()}
+            ci = G["sensor_msgs/msg/CameraInfo"](header=_header(ts, t0, frame, ros1), height=Ki.height, width=Ki.width,
+                                                 distortion_model="plumb_bob", binning_x=0, binning_y=0, roi=roi, **arrays)
+            w(conn, t0, ci)
         # Body poses at 50 Hz over the whole recording.
         for m in range(int((n + 1) / fps * 50) + 1):
             t = t0 + m / 50.0
@@ -168,10 +174,12 @@ def write_bag(
             w(c_rgb, t, msg)
             td = t + depth_offset
             dm = depth_m(k)
+            if half_depth:
+                dm = np.full((Kd.height, Kd.width), 1.0 + 0.1 * k, np.float32)
             if depth == "16UC1":
                 raw = np.round(dm / depth_units).astype("<u2")
-                msg = G["sensor_msgs/msg/Image"](header=_header(ts, td, cam, ros1), height=H, width=W, encoding="16UC1", is_bigendian=0,
-                                                 step=W * 2, data=raw.view(np.uint8).ravel())
+                msg = G["sensor_msgs/msg/Image"](header=_header(ts, td, dcam, ros1), height=dm.shape[0], width=dm.shape[1], encoding="16UC1",
+                                                 is_bigendian=0, step=dm.shape[1] * 2, data=raw.view(np.uint8).ravel())
             elif depth == "32FC1":
                 msg = G["sensor_msgs/msg/Image"](header=_header(ts, td, cam, ros1), height=H, width=W, encoding="32FC1", is_bigendian=0,
                                                  step=W * 4, data=dm.astype("<f4").view(np.uint8).ravel())
@@ -294,3 +302,38 @@ def test_register_depth_moves_a_plane_into_the_colour_camera():
     valid = out > 0
     assert valid.mean() > 0.8
     np.testing.assert_allclose(out[valid], 2.0, atol=1e-5)  # pure translation keeps z
+    # Direction: a colour camera 0.1 m to the depth camera's right sees points 0.1 m further
+    # left (x - 0.1), i.e. fx * 0.1 / z = 1.75 px to the left at 2 m; columns past the shift are empty.
+    same = register_depth(depth, Kd, Kd, make_transform(None, [-0.1, 0.0, 0.0]))
+    assert (same[:, :37] > 0).all() and not (same[:, 39:] > 0).any()
+
+
+def test_unaligned_depth_is_reprojected_into_the_colour_camera(tmp_path):
+    bag = write_bag(tmp_path / "h", half_depth=True)
+    src = RosbagSource(bag)
+    assert src.depth_topic == "/camera/depth/image_rect_raw" and src.depth_frame == "camera_depth_optical_frame"
+    np.testing.assert_allclose(src._T_color_depth[:3, 3], [-0.015, 0, 0], atol=1e-9)  # from /tf_static
+    f = list(src)[2]
+    assert f.depth_m.shape == (H, W)
+    valid = f.depth_m > 0
+    assert valid.mean() > 0.85  # splatted: no holes from the 2x upsampling
+    np.testing.assert_allclose(f.depth_m[valid], 1.2, atol=1e-5)
+
+
+def test_bad_image_messages():
+    from types import SimpleNamespace
+
+    from assetmap.io.rosbag import decode_color, decode_depth
+
+    msg = SimpleNamespace(height=4, width=4, step=12, encoding="rgb8", is_bigendian=0, data=np.zeros(20, np.uint8))
+    with pytest.raises(ValueError, match="holds 20 bytes, expected 4 rows of 12"):
+        decode_color(msg, "sensor_msgs/msg/Image", "bag /c message 3")
+    msg.encoding = "yuv422"
+    with pytest.raises(ValueError, match="colour encoding 'yuv422' not supported"):
+        decode_color(msg, "sensor_msgs/msg/Image", "bag /c message 3")
+    msg.encoding = "8UC1"
+    with pytest.raises(ValueError, match="depth encoding '8UC1' not supported"):
+        decode_depth(msg, "sensor_msgs/msg/Image", "bag /d message 0", 0.001)
+    big = SimpleNamespace(height=2, width=2, step=4, encoding="16UC1", is_bigendian=1,
+                          data=np.array([3, 232, 0, 0, 7, 208, 0, 1], np.uint8))
+    np.testing.assert_allclose(decode_depth(big, "sensor_msgs/msg/Image", "x", 0.001), [[1.0, 0.0], [2.0, 0.001]])

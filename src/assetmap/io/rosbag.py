@@ -62,7 +62,7 @@ def _read_errors() -> tuple[type[BaseException], ...]:
 
 def _bag_path(path: Path) -> Path:
     """rosbags wants a ROS 2 bag's folder and a ROS 1 bag's file."""
-    if path.is_file() and path.suffix in (".db3", ".mcap"):
+    if path.is_file() and (path.suffix in (".db3", ".mcap") or path.name == "metadata.yaml"):
         return path.parent
     return path
 
@@ -340,12 +340,23 @@ def register_depth(
     from assetmap.geometry.se3 import transform_points
 
     pts = transform_points(T_color_depth, unproject_depth(depth_m, K_depth).astype(np.float64))
-    uv, inside = project_points(pts, K_color)
-    u = np.rint(uv[inside, 0]).astype(np.int64)
-    v = np.rint(uv[inside, 1]).astype(np.int64)
-    z = pts[inside, 2]
+    uv, _ = project_points(pts, K_color)
+    front = pts[:, 2] > 1e-6
+    uv, z = uv[front], pts[front, 2]
     out = np.full(K_color.width * K_color.height, np.inf)
-    np.minimum.at(out, v * K_color.width + u, z)
+    # A depth pixel covers about (colour focal / depth focal) colour pixels per axis:
+    # fill every colour pixel whose centre lies in that footprint, so that a finer
+    # colour image gets no holes (the z-buffer keeps the nearest surface).
+    rx = max(1.0, K_color.fx / K_depth.fx) / 2 + 1e-6
+    ry = max(1.0, K_color.fy / K_depth.fy) / 2 + 1e-6
+    u0, v0 = np.floor(uv[:, 0]).astype(np.int64), np.floor(uv[:, 1]).astype(np.int64)
+    for dv in range(-int(np.ceil(ry)), int(np.ceil(ry)) + 2):
+        vv = v0 + dv
+        okv = (np.abs(vv - uv[:, 1]) <= ry) & (vv >= 0) & (vv < K_color.height)
+        for du in range(-int(np.ceil(rx)), int(np.ceil(rx)) + 2):
+            uu = u0 + du
+            ok = okv & (np.abs(uu - uv[:, 0]) <= rx) & (uu >= 0) & (uu < K_color.width)
+            np.minimum.at(out, vv[ok] * K_color.width + uu[ok], z[ok])
     out[~np.isfinite(out)] = 0.0
     return out.reshape(K_color.height, K_color.width).astype(np.float32)
 
