@@ -26,7 +26,7 @@ class Convert:
     align_gravity: bool = False
     """Estimate the floor and rotate the world to z-up, floor at z = 0 (identity when already z-up)."""
     up: tuple[float, float, float] | None = None
-    """Known up vector in the source world frame, instead of estimating it (implies --align-gravity)."""
+    """Known up vector in the source world frame instead of estimating it (implies --align-gravity; rotation only, the floor is not moved)."""
     gravity_frames: int = 12
     """Frames spread over the sequence used to estimate the floor."""
     name: str = ""
