@@ -136,3 +136,23 @@ def test_clutter_and_errors():
         generate("office_chair", {"seat_height": float("nan")})
     with pytest.raises(ValueError, match="clutter kind"):
         generate_clutter("piano", np.random.default_rng(0))
+
+
+def test_parts_are_closed_and_outward(assets):
+    # "Watertight enough": every part is a closed surface with outward normals.
+    for aid in ("office_chair_00", "sofa_01", "door_00", "bookshelf_00", "high_top_00", "phone_booth_00"):
+        parts = assets[aid].mesh.split(only_watertight=False)
+        assert len(parts) >= 3, aid
+        for part in parts:
+            assert part.is_watertight and part.volume > 0, aid
+
+
+def test_door_frame_protrudes_from_wall(assets):
+    p = assets["door_01"].params
+    ext = assets["door_01"].mesh.extents
+    # x extent: the wall (frame depth) plus a casing on each face, or the lever handles if longer.
+    wall_and_casings = p["frame_depth"] + 2 * p["casing_thickness"]
+    handles = p["leaf_thickness"] + 2 * (0.05 + 0.01)
+    assert ext[0] == pytest.approx(max(wall_and_casings, handles), abs=1e-4)
+    assert p["leaf_thickness"] < p["frame_depth"]
+    assert 2.0 <= p["leaf_height"] <= 2.1 and 0.85 <= p["leaf_width"] <= 0.95

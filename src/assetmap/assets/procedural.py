@@ -604,9 +604,10 @@ def _door(p: dict[str, Any], b: _Parts) -> None:
     ow = lw + 2 * gap + 2 * fw
     for sx in (-1, 1):
         x = sx * (fd / 2 + ct / 2)
+        # The casing's inner edge lines up with the jambs' inner faces (the opening).
         for s in (-1, 1):
-            b.box([ct, cw, lh + gap + fw + cw], [x, s * (ow / 2 + cw / 2 - fw), (lh + gap + fw + cw) / 2], frame)
-        b.box([ct, ow + 2 * cw - 2 * fw, cw], [x, 0, lh + gap + fw + cw / 2 - fw], frame)
+            b.box([ct, cw, lh + gap + cw], [x, s * (ow / 2 + cw / 2 - fw), (lh + gap + cw) / 2], frame)
+        b.box([ct, ow + 2 * cw - 2 * fw, cw], [x, 0, lh + gap + cw / 2], frame)
     # Leaf (closed, centred in the frame).
     if p["glass"]:
         gw, gh = lw * p["pane_width_frac"], lh * p["pane_height_frac"]
