@@ -581,16 +581,17 @@ class RosbagSource:
         self._intrinsics = intrinsics
         self._K_depth = self._infos.get(self.depth_info_topic or "")
         self._T_color_depth = np.eye(4)
+        linked = False
         if self.depth_frame and self.camera_frame and self.depth_frame != self.camera_frame:
             T = self.tf.lookup(self.camera_frame, self.depth_frame, self._stamps[self.rgb_topic][0], np.inf)
             if T is not None:
-                self._T_color_depth = T
-            elif self._K_depth is not None and self._K_depth != intrinsics:
-                log.warning(
-                    "%s: no TF between depth frame %r and colour frame %r; reprojecting depth with "
-                    "an identity extrinsic (error of the sensor baseline, about 1-5 cm)",
-                    self.path, self.depth_frame, self.camera_frame,
-                )
+                self._T_color_depth, linked = T, True
+        if self._K_depth is not None and self._K_depth != intrinsics and not linked:
+            log.warning(
+                "%s: depth (%s, frame %r) is not registered to colour (frame %r) and TF does not link "
+                "them; reprojecting with an identity extrinsic (error: the sensor baseline, about 1-5 cm)",
+                self.path, self.depth_topic, self.depth_frame, self.camera_frame,
+            )
 
         rgb_st, depth_st = self._stamps[self.rgb_topic], self._stamps[self.depth_topic]
         pairs = associate_stamps(rgb_st, depth_st, self.max_dt)
