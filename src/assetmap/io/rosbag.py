@@ -361,9 +361,12 @@ def register_depth(
     return out.reshape(K_color.height, K_color.width).astype(np.float32)
 
 
-def _intrinsics_of(msg: Any) -> CameraIntrinsics:
-    k = np.asarray(getattr(msg, "k", None) if hasattr(msg, "k") else msg.K, dtype=np.float64)
-    return CameraIntrinsics(int(msg.width), int(msg.height), k[0], k[4], k[2], k[5])
+def _intrinsics_of(msg: Any, where: str) -> CameraIntrinsics:
+    k = np.asarray(msg.k if hasattr(msg, "k") else msg.K, dtype=np.float64)  # ROS 2 k, ROS 1 K
+    try:
+        return CameraIntrinsics(int(msg.width), int(msg.height), k[0], k[4], k[2], k[5])
+    except ValueError as e:
+        raise ValueError(f"{where}: unusable CameraInfo (uncalibrated camera?): {e}; pass intrinsics") from None
 
 
 # --- topic selection ----------------------------------------------------------------
@@ -532,7 +535,7 @@ class RosbagSource:
                 if conn.msgtype == TF:
                     self.tf.add(msg, static="static" in topic)
                 elif topic in (self.info_topic, self.depth_info_topic) and topic not in self._infos:
-                    self._infos[topic] = _intrinsics_of(msg)
+                    self._infos[topic] = _intrinsics_of(msg, f"{self.path} {topic}")
                     self._info_frames[topic] = _strip(msg.header.frame_id)
                 elif topic == self.pose_topic:
                     self._add_pose(msg, conn.msgtype)
