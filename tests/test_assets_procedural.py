@@ -156,3 +156,17 @@ def test_door_frame_protrudes_from_wall(assets):
     assert ext[0] == pytest.approx(max(wall_and_casings, handles), abs=1e-4)
     assert p["leaf_thickness"] < p["frame_depth"]
     assert 2.0 <= p["leaf_height"] <= 2.1 and 0.85 <= p["leaf_width"] <= 0.95
+
+
+def test_every_family_defaults_and_variants_valid():
+    rng = np.random.default_rng(7)
+    for name, fam in FAMILIES.items():
+        base = generate(name, {})  # all defaults
+        assert base.category == fam.category and len(base.mesh.faces) > 0
+        for _ in range(3):
+            v = sample_variant(name, fam.sample_params(rng), rng, strength=0.5)
+            a = generate(name, v)
+            assert np.all(a.mesh.extents > 0) and abs(a.mesh.bounds[0, 2]) < 1e-9, name
+            assert np.isfinite(a.mesh.vertices).all()
+    with pytest.raises(ValueError, match="strength"):
+        sample_variant("desk", {}, rng, strength=0.9)

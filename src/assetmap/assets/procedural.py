@@ -224,7 +224,8 @@ class Family:
         """Draw a full parameter set (JSON-able), incl. ``family``."""
         p: dict[str, Any] = {"family": self.name}
         for k, (lo, hi) in self.ranges.items():
-            p[k] = round(float(rng.uniform(lo, hi)), 4)
+            v = float(rng.uniform(lo, hi))
+            p[k] = int(round(v)) if k in _INT_PARAMS else round(v, 4)
         for k, opts in self.choices.items():
             v = opts[int(rng.integers(len(opts)))]
             p[k] = v.item() if isinstance(v, np.generic) else v
@@ -910,8 +911,8 @@ def sample_variant(family: str, params: dict[str, Any], rng: np.random.Generator
     (uniform), colours shifted, discrete choices kept. The result stays within the family's
     ranges widened by ``strength`` so generators stay valid.
     """
-    if not 0.0 <= strength <= 1.0:
-        raise ValueError(f"sample_variant: strength must be in [0, 1], got {strength}")
+    if not 0.0 <= strength <= 0.5:
+        raise ValueError(f"sample_variant: strength must be in [0, 0.5], got {strength}")
     fam = _family(family)
     p = _normalise(fam, dict(params))
     out = dict(p)
@@ -942,8 +943,6 @@ def library_specs(seed: int = 0) -> list[tuple[str, str, dict[str, Any]]]:
             p = fam.sample_params(rng)
             if i < len(overrides):
                 p.update(overrides[i])
-            for k in _INT_PARAMS & set(p):
-                p[k] = int(round(p[k]))
             specs.append((f"{family}_{i:02d}", family, p))
     return specs
 
