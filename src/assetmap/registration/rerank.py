@@ -1,0 +1,166 @@
+"""Re-rank retrieved candidates by registration, and explain a slot with several assets."""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+from assetmap.registration.config import RegistrationConfig
+from assetmap.registration.model import ModelCache
+from assetmap.registration.register import (
+    MIN_SLOT_POINTS,
+    is_accepted,
+    prepare_slot,
+    register,
+    registration_score,
+)
+from assetmap.types import AssetMatch, Registration, Slot
+
+log = logging.getLogger(__name__)
+
+__all__ = ["ExplainConfig", "explain", "explained_mask", "rank_candidates"]
+
+
+@dataclass
+class ExplainConfig:
+    """Explaining one slot with several assets (chairs tucked under a table)."""
+
+    k: int = 5
+    """Candidates retrieved (and registered) per round."""
+    per_category_k: int = 1
+    """Extra best candidates of each category, so a mixed slot still gets every kind tried."""
+    max_objects: int = 3
+    """Most assets fitted to one slot."""
+    min_remainder_fraction: float = 0.25
+    """Fit again only if more than this fraction of the slot's points is left unexplained."""
+    min_remainder_points: int = 60
+    """... and the largest connected cluster of the remainder has at least this many points."""
+    cluster_link_m: float = 0.05
+    """Points closer than this are connected when clustering the remainder, metres."""
+
+
+def _cache_for(library, config: RegistrationConfig) -> ModelCache:
+    cache = getattr(library, "_assetmap_model_cache", None)
+    if cache is None or cache.config is not config:
+        cache = ModelCache(library, config)
+        try:
+            library._assetmap_model_cache = cache  # reuse the sampled models across slots
+        except AttributeError:
+            pass
+    return cache
+
+
+def rank_candidates(slot: Slot, matches: list[AssetMatch], library, config: RegistrationConfig | None = None,
+                    rng: np.random.Generator | None = None, cache: ModelCache | None = None,
+                    points_world: np.ndarray | None = None) -> list[Registration]:
+    """Register each retrieved candidate to the slot and sort them by how well they explain it.
+
+    Args:
+        slot: the slot (its points and views are used).
+        matches: retrieved candidates (e.g. ``Retriever.query(slot, k=5)``).
+        library: the asset library (``mesh(asset_id)``), or anything :class:`ModelCache` takes.
+        config: registration settings.
+        rng: random generator; deterministic given a seed.
+        cache: sampled asset models to reuse (default: one kept on the library object).
+        points_world: register these points instead of ``slot.points_world`` (a remainder).
+
+    Returns:
+        Accepted registrations (fitness >= ``min_fitness``), best
+        :func:`~assetmap.registration.register.registration_score` first.
+    """
+    config = config or RegistrationConfig()
+    rng = rng if rng is not None else np.random.default_rng(0)
+    cache = cache or _cache_for(library, config)
+    pts = slot.points_world if points_world is None else points_world
+    cloud = prepare_slot(pts, config, slot.views, rng, name=f"slot {slot.slot_id}")
+    scored = []
+    for m in matches:
+        reg = register(cloud, cache.get(m.asset_id), config, rng, asset_id=m.asset_id)
+        if is_accepted(reg, config):
+            scored.append((registration_score(reg, config), m.rank, reg))
+        else:
+            log.debug("slot %s: %s rejected (fitness %.2f)", slot.slot_id, m.asset_id, reg.fitness)
+    scored.sort(key=lambda s: (-s[0], s[1]))
+    return [r for _, _, r in scored]
+
+
+def explained_mask(points_world: np.ndarray, reg: Registration, cache: ModelCache,
+                   distance_m: float) -> np.ndarray:
+    """(N,) bool: points within ``distance_m`` of the registered asset's surface."""
+    model = cache.get(reg.asset_id)
+    T = reg.T_world_asset
+    q = (np.asarray(points_world, dtype=np.float64) - T[:3, 3]) @ T[:3, :3] / reg.scale
+    dist, _ = model.tree.query(q, distance_upper_bound=distance_m / float(np.min(reg.scale)))
+    return np.isfinite(dist)
+
+
+def _largest_cluster(points: np.ndarray, link_m: float) -> np.ndarray:
+    """Indices of the largest connected cluster (points linked when closer than ``link_m``)."""
+    if len(points) == 0:
+        return np.zeros(0, int)
+    pairs = cKDTree(points).query_pairs(link_m, output_type="ndarray")
+    n = len(points)
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n)) if len(pairs) else \
+        coo_matrix((n, n))
+    _, labels = connected_components(graph, directed=False)
+    return np.flatnonzero(labels == np.bincount(labels).argmax())
+
+
+def explain(slot: Slot, library, retriever, config: RegistrationConfig | None = None,
+            explain_config: ExplainConfig | None = None, rng: np.random.Generator | None = None,
+            category: str | None = None) -> list[Registration]:
+    """Explain a slot with one or several assets.
+
+    Fit the best candidate; remove the slot points it explains (within ``inlier_m``);
+    while the unexplained remainder is large (fraction and size of its largest
+    connected cluster), retrieve and fit again on that cluster. Returns the accepted
+    registrations in the order they were fitted (may be empty). Reconciliation
+    chooses between one large asset and several small ones.
+    """
+    config = config or RegistrationConfig()
+    ec = explain_config or ExplainConfig()
+    rng = rng if rng is not None else np.random.default_rng(0)
+    if slot.n_points < MIN_SLOT_POINTS:
+        raise ValueError(f"slot {slot.slot_id}: too few points to explain ({slot.n_points}, need {MIN_SLOT_POINTS})")
+    cache = _cache_for(library, config)
+    pts = np.asarray(slot.points_world, dtype=np.float64)
+    cols = np.asarray(slot.colors) if len(slot.colors) == len(pts) else None
+    remaining = np.arange(len(pts))
+    out: list[Registration] = []
+    while len(out) < ec.max_objects and len(remaining) >= MIN_SLOT_POINTS:
+        sub_pts = pts[remaining]
+        matches = _candidates(retriever, sub_pts, None if cols is None else cols[remaining], ec, category)
+        if not matches:
+            break
+        ranked = rank_candidates(slot, matches, library, config, rng, cache, points_world=sub_pts)
+        if not ranked:
+            break
+        best = ranked[0]
+        out.append(best)
+        left = remaining[~explained_mask(sub_pts, best, cache, config.inlier_m)]
+        if len(left) <= ec.min_remainder_fraction * len(pts):
+            break
+        cluster = left[_largest_cluster(pts[left], ec.cluster_link_m)]
+        if len(cluster) < ec.min_remainder_points:
+            break
+        log.debug("slot %s: %d of %d points unexplained after %s; fitting again",
+                  slot.slot_id, len(left), len(pts), best.asset_id)
+        remaining = cluster
+    return out
+
+
+def _candidates(retriever, points, colors, ec: ExplainConfig, category: str | None) -> list[AssetMatch]:
+    matches = retriever.query_points(points, colors, k=ec.k, category=category)
+    seen = {m.asset_id for m in matches}
+    if category is None and ec.per_category_k > 0:
+        for cat in sorted(retriever.index.categories_set):
+            for m in retriever.query_points(points, colors, k=ec.per_category_k, category=cat):
+                if m.asset_id not in seen:
+                    seen.add(m.asset_id)
+                    matches.append(AssetMatch(m.asset_id, m.score, len(matches)))
+    return matches

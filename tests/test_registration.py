@@ -1,0 +1,123 @@
+"""Registration: known poses recovered, candidates re-ranked, mixed slots explained, bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from assetmap.geometry.se3 import yaw_of, yaw_transform
+from assetmap.registration import (
+    AssetModel,
+    RegistrationConfig,
+    explain,
+    is_accepted,
+    prepare_slot,
+    rank_candidates,
+    register,
+    registration_score,
+)
+from assetmap.retrieval import Retriever
+from assetmap.retrieval.toy import ToyLibrary, observe, toy_mesh
+from assetmap.types import AssetMatch, Slot
+
+# family, params, rotational symmetry order (0 = continuous)
+CASES = [
+    ("chair", {"w": 0.48, "d": 0.5, "back_h": 0.5}, 1, 0.7),
+    ("chair", {"w": 0.42, "d": 0.44, "back_h": 0.35}, 1, -2.4),
+    ("stool", {"r": 0.18, "h": 0.7}, 0, 1.9),
+    ("table", {"w": 1.4, "d": 0.8, "h": 0.74}, 2, -1.0),
+    ("round_table", {"r": 0.45}, 0, 2.8),
+    ("monitor", {"w": 0.6}, 1, 0.2),
+]
+
+
+def _yaw_error_deg(yaw_est: float, yaw_true: float, order: int) -> float:
+    if order == 0:
+        return 0.0
+    period = 2 * np.pi / order
+    d = (yaw_est - yaw_true + period / 2) % period - period / 2
+    return abs(float(np.degrees(d)))
+
+
+@pytest.mark.parametrize(("family", "params", "order", "yaw"), CASES)
+def test_register_recovers_a_known_pose(family, params, order, yaw):
+    rng = np.random.default_rng(11)
+    mesh = toy_mesh(family, params)
+    t = np.array([1.7, -0.8, 0.0])
+    T_world_asset = yaw_transform(yaw, t)
+    points, _, views = observe(mesh, T_world_asset, rng, n_views=2, noise_m=0.0)
+    reg = register(points, mesh, RegistrationConfig(), rng, views=views, asset_id=family)
+    assert is_accepted(reg)
+    assert _yaw_error_deg(yaw_of(reg.T_world_asset), yaw, order) < 3.0
+    assert np.linalg.norm(reg.T_world_asset[:2, 3] - t[:2]) < 0.03
+    assert reg.T_world_asset[2, 3] == pytest.approx(0.0)  # standing on the floor
+    assert reg.fitness > 0.9 and reg.rmse < 0.02 and reg.coverage > 0.6
+    np.testing.assert_allclose(reg.scale, 1.0)
+
+
+def test_scale_search_finds_a_larger_variant():
+    rng = np.random.default_rng(2)
+    mesh = toy_mesh("cabinet", {"w": 0.8, "d": 0.45, "h": 1.0})
+    big = mesh.copy().apply_scale(1.2)
+    T = yaw_transform(0.5, [0.5, 0.5, 0.0])
+    points, _, views = observe(big, T, rng, n_views=2, noise_m=0.0)
+    cfg = RegistrationConfig(scales=(0.9, 1.1, 1.2))
+    reg = register(points, mesh, cfg, rng, views=views)
+    plain = register(points, mesh, RegistrationConfig(), rng, views=views)
+    assert reg.scale[0] == pytest.approx(1.2)
+    assert reg.fitness > 0.95 and reg.fitness >= plain.fitness
+
+
+def test_rank_candidates_prefers_the_asset_that_explains_the_points(tmp_path):
+    lib = ToyLibrary(tmp_path, [("chair_s", "chair", {"seat_h": 0.42, "back_h": 0.3}),
+                                ("chair_t", "chair", {"seat_h": 0.48, "back_h": 0.6}),
+                                ("stool", "stool", {"h": 0.7})])
+    rng = np.random.default_rng(4)
+    points, colors, views = observe(lib.mesh("chair_t"), yaw_transform(1.0, [2.0, 1.0, 0.0]), rng, n_views=2)
+    slot = Slot(9, points, colors, views=views)
+    # The embedding order is deliberately wrong: registration must fix it.
+    matches = [AssetMatch("stool", 0.9, 0), AssetMatch("chair_s", 0.8, 1), AssetMatch("chair_t", 0.7, 2)]
+    ranked = rank_candidates(slot, matches, lib, RegistrationConfig(), rng)
+    assert ranked[0].asset_id == "chair_t"
+    scores = [registration_score(r) for r in ranked]
+    assert scores == sorted(scores, reverse=True)
+
+
+def test_explain_table_with_tucked_chair_returns_two(tmp_path):
+    lib = ToyLibrary(tmp_path, [("table_a", "table", {"w": 1.4, "d": 0.8, "h": 0.74}), ("chair_a", "chair", {}),
+                                ("cabinet_a", "cabinet", {}), ("stool_a", "stool", {})])
+    retriever = Retriever.for_library(lib)
+    T_table = yaw_transform(0.3, [0.0, 0.0, 0.0])
+    T_chair = T_table @ yaw_transform(np.pi, [0.45, 0.0, 0.0])  # tucked under the table's +x side
+    scene = trimesh.util.concatenate([lib.mesh("table_a").copy().apply_transform(T_table),
+                                      lib.mesh("chair_a").copy().apply_transform(T_chair)])
+    rng = np.random.default_rng(0)
+    points, colors, views = observe(scene, np.eye(4), rng, n_views=3, azimuth_rad=0.3, spread_rad=1.2)
+    regs = explain(Slot(1, points, colors, views=views), lib, retriever, RegistrationConfig(), rng=rng)
+    assert len(regs) == 2
+    assert {r.asset_id for r in regs} == {"table_a", "chair_a"}
+    chair = next(r for r in regs if r.asset_id == "chair_a")
+    assert np.linalg.norm(chair.T_world_asset[:2, 3] - T_chair[:2, 3]) < 0.05
+
+
+def test_bad_input_gives_clear_errors(tmp_path):
+    mesh = toy_mesh("chair", {})
+    with pytest.raises(ValueError, match="no points"):
+        register(np.zeros((0, 3)), mesh)
+    with pytest.raises(ValueError, match="too few points"):
+        register(np.random.default_rng(0).normal(size=(5, 3)) * 0.01, mesh)
+    with pytest.raises(ValueError, match="non-finite"):
+        prepare_slot(np.full((50, 3), np.nan))
+    with pytest.raises(ValueError, match=r"\(N, 3\)"):
+        prepare_slot(np.zeros((50, 2)))
+    with pytest.raises(ValueError, match="sample points"):
+        AssetModel.from_points(np.zeros((3, 3)), RegistrationConfig())
+    with pytest.raises(ValueError, match="must be positive"):
+        RegistrationConfig(voxel_m=0.0)
+    lib = ToyLibrary(tmp_path, [])
+    with pytest.raises(ValueError, match="empty"):
+        Retriever.for_library(lib)
+    slot = Slot(2, np.zeros((3, 3), np.float32), np.zeros((3, 3), np.uint8))
+    with pytest.raises(ValueError, match="too few points"):
+        explain(slot, lib, None)
