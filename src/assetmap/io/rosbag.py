@@ -516,6 +516,7 @@ class RosbagSource:
         self._frame_ids: dict[str, str] = {}
         self._infos: dict[str, CameraIntrinsics] = {}
         self._info_frames: dict[str, str] = {}
+        self._info_errors: dict[str, str] = {}
         self.tf = TfBuffer()
         self._pose_track: _Track | None = None
         self._pose_child = ""
@@ -535,7 +536,10 @@ class RosbagSource:
                 if conn.msgtype == TF:
                     self.tf.add(msg, static="static" in topic)
                 elif topic in (self.info_topic, self.depth_info_topic) and topic not in self._infos:
-                    self._infos[topic] = _intrinsics_of(msg, f"{self.path} {topic}")
+                    try:
+                        self._infos[topic] = _intrinsics_of(msg, f"{self.path} {topic}")
+                    except ValueError as e:  # only an error if these intrinsics are needed
+                        self._info_errors[topic] = str(e)
                     self._info_frames[topic] = _strip(msg.header.frame_id)
                 elif topic == self.pose_topic:
                     self._add_pose(msg, conn.msgtype)
@@ -578,6 +582,8 @@ class RosbagSource:
         if self.depth_scale <= 0:
             raise ValueError(f"{self.path}: depth_scale must be positive, got {self.depth_scale}")
         if intrinsics is None:
+            if self.info_topic in self._info_errors:
+                raise ValueError(self._info_errors[self.info_topic])
             if self.info_topic is None or self.info_topic not in self._infos:
                 raise ValueError(f"{self.path}: no CameraInfo for {self.rgb_topic}; pass info_topic or intrinsics")
             intrinsics = self._infos[self.info_topic]
