@@ -580,6 +580,8 @@ def import_folder_catalog(source: str | Path, library: AssetLibrary, limit: int 
             file = base / m["file"]
             cat, label = FURNITURE_CATEGORIES.get(m.get("category", "other"), ("other", "object"))
             label = FURNITURE_LABELS.get(m.get("subcategory") or "", label)
+            if cat == "other" and "bench" in str(m.get("name", "")).lower():
+                cat, label = "chair", "bench"  # benches are filed under "other" there; ours are chairs
             aid = library._free_id(_safe_id(f"{m.get('source', 'ext')}_{m.get('name', file.stem)}"))
             note = {k: m[k] for k in ("source", "source_repo", "source_path", "licence", "category", "subcategory",
                                       "name", "scale_note") if k in m}

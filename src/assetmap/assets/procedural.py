@@ -269,7 +269,7 @@ def _office_chair(p: dict[str, Any], b: _Parts) -> None:
     x_c = -d / 2 + 0.03 - np.sin(tilt) * hb / 2
     b.rbox([0.06, bw, hb], [0, 0, 0], seat, radius=0.025, T=_translate([x_c, 0, z_c]) @ _rot_y(-tilt))
     b.box([0.2, 0.05, 0.03], [-d / 2 + 0.05, 0, hs - t - 0.015], frame)
-    b.box([0.03, 0.05, 0.16], [-d / 2 - 0.0, 0, hs - t + 0.02], frame)
+    b.box([0.03, 0.05, 0.16], [-d / 2, 0, hs - t + 0.02], frame)
     if p["has_arms"]:
         for s in (-1, 1):
             y = s * (w / 2 + 0.035)
@@ -290,7 +290,7 @@ def _stacking_chair(p: dict[str, Any], b: _Parts) -> None:
     b.rbox([d, w, t], [0, 0, hs - t / 2], seat, radius=0.012)
     bh = p["back_panel_height"]
     zc = hs + p["back_height"] - bh / 2 - 0.01
-    xc = -xs - 0.05 * (zc - hs + t) / (p["back_height"] + t) - 0.0
+    xc = -xs - 0.05 * (zc - hs + t) / (p["back_height"] + t)  # follow the leaning posts
     b.rbox([0.025, w - 0.02, bh], [0, 0, 0], seat, radius=0.01, T=_translate([xc, 0, zc]) @ _rot_y(-0.1))
 
 
@@ -343,7 +343,7 @@ def _lounge_chair(p: dict[str, Any], b: _Parts) -> None:
             b.cyl(0.022, 0.0, leg + 0.01, p["color_legs"], xy=(x, y), sections=12)
     base_top = hs - 0.12
     b.rbox([d, w, base_top - leg], [0, 0, (leg + base_top) / 2], body, radius=0.03)
-    b.rbox([d - back_t - 0.02, w - 2 * arm_w, 0.14], [back_t / 2 + 0.0, 0, hs - 0.06], cush, radius=0.04)
+    b.rbox([d - back_t - 0.02, w - 2 * arm_w, 0.14], [back_t / 2, 0, hs - 0.06], cush, radius=0.04)
     b.rbox([back_t, w, back_h - leg], [-d / 2 + back_t / 2, 0, (leg + back_h) / 2], body, radius=0.04)
     for s in (-1, 1):
         b.rbox([d, arm_w, arm_h - leg], [0, s * (w - arm_w) / 2, (leg + arm_h) / 2], body, radius=0.04)
@@ -368,7 +368,7 @@ def _sofa(p: dict[str, Any], b: _Parts) -> None:
         y = -n * sw / 2 + sw * (i + 0.5)
         b.rbox([d - back_t - 0.02, sw - 0.01, 0.15], [back_t / 2, y, hs - 0.075], cush, radius=0.04)
         b.rbox([0.14, sw - 0.02, back_h - hs - 0.06], [-d / 2 + back_t + 0.07, y, (hs + back_h - 0.06) / 2],
-               cush, radius=0.05, T=None)
+               cush, radius=0.05)
 
 
 def _bench(p: dict[str, Any], b: _Parts) -> None:
