@@ -299,7 +299,13 @@ def _drive(path: np.ndarray, stops: list[int], looks: list[np.ndarray | None], c
     times = np.r_[0.0, np.asarray(t_list)]
     xy = np.vstack([path[:1], np.asarray(xy_list)]) if xy_list else path[:1]
     yaw = np.r_[float(heading[0]), np.asarray(yaw_list)] if yaw_list else np.array([float(heading[0])])
-    yaw = ndimage.gaussian_filter1d(np.unwrap(yaw), 0.25 / dt, mode="nearest")
+    yaw = np.unwrap(yaw)
+    # Rate-limit the yaw (corners of the grid path), then smooth it.
+    max_step = turn * 1.2
+    for i in range(1, len(yaw)):
+        step = max_step * max(times[i] - times[i - 1], 1e-9)
+        yaw[i] = yaw[i - 1] + np.clip(yaw[i] - yaw[i - 1], -step, step)
+    yaw = ndimage.gaussian_filter1d(yaw, 0.25 / dt, mode="nearest")
     duration = float(times[-1])
     if config.frames is not None:
         n = max(1, int(config.frames))
