@@ -43,13 +43,13 @@ def voxel_downsample(
     rank[order] = np.arange(len(order))
     inverse = rank[inverse.reshape(-1)]
     counts = counts[order]
-    sums = np.zeros((len(order), 3), np.float64)
-    np.add.at(sums, inverse, points.astype(np.float64))
-    out = (sums / counts[:, None]).astype(np.float32)
+    n = len(order)
+    out = np.stack([np.bincount(inverse, weights=points[:, i], minlength=n) for i in range(3)], 1)
+    out = (out / counts[:, None]).astype(np.float32)
     out_c = None
     if colors is not None:
-        csum = np.zeros((len(order), colors.shape[1]), np.float64)
-        np.add.at(csum, inverse, colors.astype(np.float64))
-        out_c = (csum / counts[:, None]).round().astype(colors.dtype) if np.issubdtype(colors.dtype, np.integer) \
-            else (csum / counts[:, None]).astype(colors.dtype)
+        mean_c = np.stack(
+            [np.bincount(inverse, weights=colors[:, i], minlength=n) for i in range(colors.shape[1])], 1
+        ) / counts[:, None]
+        out_c = mean_c.round().astype(colors.dtype) if np.issubdtype(colors.dtype, np.integer) else mean_c.astype(colors.dtype)
     return out, out_c

@@ -23,7 +23,7 @@ class GeometricSegmenterConfig:
 
     stride: int = 2
     """Work on every stride-th pixel (2: 320 x 240 for a 640 x 480 frame)."""
-    max_range_m: float = 5.0
+    max_range_m: float = 4.0
     """Ignore depth beyond this range (noisy, and seen again closer later)."""
     edge_abs_m: float = 0.04
     """A depth jump between neighbours larger than this plus ``edge_rel`` x depth is an edge."""
@@ -68,15 +68,33 @@ class FrameGeometry:
         R = frame.T_world_cam[:3, :3].astype(np.float32)
         t = frame.T_world_cam[:3, 3].astype(np.float32)
         pts = pts_cam @ R.T + t
-        normals = np.zeros_like(pts)
-        dx = pts[1:-1, 2:] - pts[1:-1, :-2]
-        dy = pts[2:, 1:-1] - pts[:-2, 1:-1]
-        n = np.cross(dx, dy)
-        norm = np.linalg.norm(n, axis=-1, keepdims=True)
-        ok = (norm[..., 0] > 1e-9) & valid[1:-1, 2:] & valid[1:-1, :-2] & valid[2:, 1:-1] & valid[:-2, 1:-1]
-        n = np.where(ok[..., None], n / np.maximum(norm, 1e-12), 0.0)
-        normals[1:-1, 1:-1] = n
+        normals = _normals(pts, valid)
         return cls(stride, pts.astype(np.float32), normals.astype(np.float32), valid)
+
+
+def _normals(pts: np.ndarray, valid: np.ndarray, smooth: int = 5, step: int = 2) -> np.ndarray:
+    """(h, w, 3) unit normals of an organised point grid; zero where unknown.
+
+    Sensor noise makes neighbour differences unreliable, so the points are first
+    averaged over a ``smooth`` x ``smooth`` window (valid pixels only), then the normal
+    is the cross product of central differences ``step`` samples apart.
+    """
+    w = valid.astype(np.float32)
+    wsum = ndi.uniform_filter(w, smooth, mode="constant")
+    sm = np.empty_like(pts)
+    for i in range(3):
+        sm[..., i] = ndi.uniform_filter(np.where(valid, pts[..., i], 0.0), smooth, mode="constant")
+    sm /= np.maximum(wsum, 1e-6)[..., None]
+    ok = valid & (wsum > 0.6)
+    s = step
+    normals = np.zeros_like(pts)
+    dx = sm[s:-s, 2 * s:] - sm[s:-s, : -2 * s]
+    dy = sm[2 * s:, s:-s] - sm[: -2 * s, s:-s]
+    n = np.cross(dx, dy)
+    norm = np.linalg.norm(n, axis=-1, keepdims=True)
+    good = (norm[..., 0] > 1e-9) & ok[s:-s, 2 * s:] & ok[s:-s, : -2 * s] & ok[2 * s:, s:-s] & ok[: -2 * s, s:-s]
+    normals[s:-s, s:-s] = np.where(good[..., None], n / np.maximum(norm, 1e-12), 0.0)
+    return normals
 
 
 _RAY_CACHE: dict[tuple, np.ndarray] = {}
@@ -101,6 +119,7 @@ class GeometricSegmenter:
     def __init__(self, config: GeometricSegmenterConfig, structure: StructureModel | None = None):
         self.config = config
         self.structure = structure or StructureModel(config.structure)
+        self.frame_walls: list = []  # the last frame's own wall fits
 
     def segment(self, frame: Frame, geometry: FrameGeometry | None = None) -> list[Detection]:
         """Instance masks of one frame (full resolution, blocky at the stride)."""
@@ -109,9 +128,9 @@ class GeometricSegmenter:
         pts = g.points_world[g.valid]
         nrm = g.normals_world[g.valid]
         self.structure.update_floor(pts, nrm, camera_z=float(frame.T_world_cam[2, 3]))
-        self.structure.update_walls(pts, nrm)
+        self.frame_walls = self.structure.update_walls(pts, nrm, frame.T_world_cam[:3, 3])
         object_px = g.valid.copy()
-        object_px[g.valid] = ~self.structure.structure_mask(pts)
+        object_px[g.valid] = ~self.structure.structure_mask(pts, self.frame_walls)
         object_px &= ~_depth_edges(frame.depth_m[:: cfg.stride, :: cfg.stride], cfg.edge_abs_m, cfg.edge_rel)
         labels, n = ndi.label(object_px)
         if n == 0:
@@ -128,7 +147,7 @@ class GeometricSegmenter:
             ext = hi - lo
             if ext.max() < cfg.min_extent_m or max(ext[0], ext[1]) > cfg.max_extent_m:
                 continue
-            mask = np.kron(comp, np.ones((cfg.stride, cfg.stride), dtype=bool))[: full_shape[0], : full_shape[1]]
+            mask = np.repeat(np.repeat(comp, cfg.stride, 0), cfg.stride, 1)[: full_shape[0], : full_shape[1]]
             score = float(min(1.0, comp.sum() / (4.0 * cfg.min_pixels)))
             detections.append(Detection(mask=mask, score=score))
         return detections

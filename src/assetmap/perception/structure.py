@@ -34,6 +34,12 @@ class StructureConfig:
     """Points within this distance of a wall plane (and inside its extent) are wall."""
     wall_extent_margin_m: float = 0.3
     """Horizontal margin around a wall's seen extent within which points count as wall."""
+    wall_merge_angle_deg: float = 8.0
+    """A new plane within this angle ..."""
+    wall_merge_offset_m: float = 0.15
+    """... and this offset of a known wall (and overlapping it) is that wall seen again."""
+    wall_fit_range_m: float = 6.0
+    """Only points closer than this to the camera are used to find walls (less noise)."""
     ransac_planes: int = 3
     """Vertical planes tried per frame."""
     ransac_voxel_m: float = 0.05
@@ -99,17 +105,27 @@ class StructureModel:
         self._floor_samples = self._floor_samples[-50:]
         self.floor_z = float(np.median(self._floor_samples))
 
-    def update_walls(self, points_world: np.ndarray, normals_world: np.ndarray) -> None:
-        """Find wide vertical planes among vertical-normal points and merge them into the model."""
+    def update_walls(self, points_world: np.ndarray, normals_world: np.ndarray,
+                     camera_world: np.ndarray | None = None) -> list[WallPlane]:
+        """Find wide vertical planes among vertical-normal points and merge them into the model.
+
+        Returns this frame's wall planes as fitted in this frame: with odometry drift a
+        wall seen now sits a little off its world-model estimate, so the frame's own
+        fit removes it more cleanly.
+        """
         import open3d as o3d
 
         from assetmap.geometry.voxels import voxel_downsample
 
         floor = self.floor_z if self.floor_z is not None else float(np.min(points_world[:, 2], initial=0.0))
         vertical = (np.abs(normals_world[:, 2]) < 0.2) & (points_world[:, 2] > floor + self.config.floor_margin_m)
+        if camera_world is not None:
+            near = np.linalg.norm(points_world - camera_world, axis=1) < self.config.wall_fit_range_m
+            vertical &= near
         pts, _ = voxel_downsample(points_world[vertical], self.config.ransac_voxel_m)
+        frame_walls: list[WallPlane] = []
         if len(pts) < 50:
-            return
+            return frame_walls
         for _ in range(self.config.ransac_planes):
             if len(pts) < 50:
                 break
@@ -129,9 +145,14 @@ class StructureModel:
                 continue  # not vertical
             normal = np.array([a, b, 0.0]) / norm_xy
             offset = float(-d / norm_xy)
-            self._add_wall_candidate(normal, offset, plane_pts, floor)
+            wall = self._add_wall_candidate(normal, offset, plane_pts, floor)
+            if wall is not None:
+                frame_walls.append(wall)
+        return frame_walls
 
-    def _add_wall_candidate(self, normal: np.ndarray, offset: float, plane_pts: np.ndarray, floor: float) -> None:
+    def _add_wall_candidate(self, normal: np.ndarray, offset: float, plane_pts: np.ndarray,
+                            floor: float) -> WallPlane | None:
+        """Merge a plane into the model if it is a wall; return it (frame fit) or None."""
         cfg = self.config
         tangent = np.array([-normal[1], normal[0], 0.0])
         u = plane_pts @ tangent
@@ -147,29 +168,43 @@ class StructureModel:
             filled = 1.0
         for wall in self.walls:
             same_dir = float(wall.normal @ normal)
-            if abs(same_dir) > np.cos(np.radians(6)):
-                sign = 1.0 if same_dir > 0 else -1.0
-                if abs(wall.offset - sign * offset) < 0.06:
-                    wu = (sign * u_lo, sign * u_hi) if sign > 0 else (sign * u_hi, sign * u_lo)
-                    if wu[0] < wall.u_range[1] + 0.5 and wu[1] > wall.u_range[0] - 0.5:
-                        # Same wall seen again: grow its extent.
-                        wall.u_range = (min(wall.u_range[0], wu[0]), max(wall.u_range[1], wu[1]))
-                        wall.z_range = (min(wall.z_range[0], z_lo), max(wall.z_range[1], z_hi))
-                        wall.n_observations += 1
-                        return
+            if abs(same_dir) < np.cos(np.radians(cfg.wall_merge_angle_deg)):
+                continue
+            sign = 1.0 if same_dir > 0 else -1.0
+            if abs(wall.offset - sign * offset) > cfg.wall_merge_offset_m:
+                continue
+            wu = (u_lo, u_hi) if sign > 0 else (-u_hi, -u_lo)
+            if wu[0] > wall.u_range[1] + 0.5 or wu[1] < wall.u_range[0] - 0.5:
+                continue
+            # Same wall seen again: refine the plane (weighted by observations) and grow
+            # its extent.
+            w = min(wall.n_observations, 20)
+            n_new = wall.normal * w + sign * normal
+            n_new /= np.linalg.norm(n_new)
+            wall.offset = float((wall.offset * w + sign * offset) / (w + 1))
+            wall.normal = n_new
+            wall.u_range = (min(wall.u_range[0], wu[0]), max(wall.u_range[1], wu[1]))
+            wall.z_range = (min(wall.z_range[0], z_lo), max(wall.z_range[1], z_hi))
+            wall.n_observations += 1
+            u_range = wall.u_range if sign > 0 else (-wall.u_range[1], -wall.u_range[0])
+            return WallPlane(normal, offset, u_range, wall.z_range)
         if u_hi - u_lo >= cfg.wall_min_width_m and z_hi - floor >= cfg.wall_min_top_m and filled > 0.7:
-            self.walls.append(WallPlane(normal, offset, (float(u_lo), float(u_hi)), (float(z_lo), float(z_hi))))
+            wall = WallPlane(normal, offset, (float(u_lo), float(u_hi)), (float(z_lo), float(z_hi)))
+            self.walls.append(wall)
             log.debug("new wall: normal %s offset %.2f width %.2f", normal.round(2), offset, u_hi - u_lo)
+            return WallPlane(normal, offset, wall.u_range, wall.z_range)
+        return None
 
     # --- querying ---------------------------------------------------------------
 
-    def structure_mask(self, points_world: np.ndarray) -> np.ndarray:
-        """(N,) bool: which points are floor, ceiling-level or wall."""
+    def structure_mask(self, points_world: np.ndarray, frame_walls: list[WallPlane] = ()) -> np.ndarray:
+        """(N,) bool: which points are floor, ceiling-level or wall (known walls and
+        this frame's own wall fits)."""
         cfg = self.config
         z = points_world[:, 2]
         floor = self.floor_z if self.floor_z is not None else 0.0
         mask = (z < floor + cfg.floor_margin_m) | (z > floor + cfg.max_object_height_m)
-        for wall in self.walls:
+        for wall in [*self.walls, *frame_walls]:
             dist = np.abs(points_world @ wall.normal - wall.offset)
             u = points_world @ wall.tangent
             mask |= (dist < cfg.wall_distance_m) & (u > wall.u_range[0] - cfg.wall_extent_margin_m) & (

@@ -303,10 +303,9 @@ def _merge_voxels(keys, sums, color_sums, counts):
     """Sum per-voxel accumulations that share packed keys."""
     all_keys = np.concatenate(keys)
     uniq, inverse = np.unique(all_keys, return_inverse=True)
-    out_sums = np.zeros((len(uniq), 3))
-    out_csums = np.zeros((len(uniq), 3))
-    out_counts = np.zeros(len(uniq), np.int64)
-    np.add.at(out_sums, inverse, np.vstack(sums))
-    np.add.at(out_csums, inverse, np.vstack(color_sums))
-    np.add.at(out_counts, inverse, np.concatenate(counts))
+    n = len(uniq)
+    sums_all, csums_all = np.vstack(sums), np.vstack(color_sums)
+    out_sums = np.stack([np.bincount(inverse, weights=sums_all[:, i], minlength=n) for i in range(3)], 1)
+    out_csums = np.stack([np.bincount(inverse, weights=csums_all[:, i], minlength=n) for i in range(3)], 1)
+    out_counts = np.bincount(inverse, weights=np.concatenate(counts), minlength=n).astype(np.int64)
     return uniq, out_sums, out_csums, out_counts
