@@ -23,6 +23,7 @@ GROUP_MODULES = [
     "assetmap.commands.convert",
     "assetmap.commands.synth",
     "assetmap.commands.assets",
+    "assetmap.commands.index",
 ]
 
 

@@ -71,7 +71,11 @@ class IndexConfig:
 
 
 def catalog_hash(library: Iterable[Asset]) -> str:
-    """Hash of the assets' ids, categories, labels, extents and mesh file contents."""
+    """The library's own ``catalog_hash()`` when it has one, else a hash of the assets'
+    ids, categories, labels, extents and mesh file contents."""
+    own = getattr(library, "catalog_hash", None)
+    if callable(own):
+        return str(own())[:16]
     h = hashlib.sha256()
     for a in sorted(library, key=lambda a: a.asset_id):
         h.update(json.dumps([a.asset_id, a.category, a.label, np.round(a.extents, 5).tolist()]).encode())
@@ -114,7 +118,7 @@ class AssetIndex:
         cats = np.asarray(self.categories)
         for cat in sorted(set(self.categories)):
             rows = np.flatnonzero(cats[self.row_asset] == cat)
-            self._by_category[cat] = rows
+            self._by_category[cat] = (rows, np.ascontiguousarray(self.vectors[rows]))  # no copy per query
         if self._faiss is None:
             self._faiss = _make_faiss(self.vectors, self.config)
 
@@ -143,7 +147,7 @@ class AssetIndex:
             "embedder": embedder.name,
             "embedder_config": embedder.config_dict(),
             "config_hash": config_hash(embedder),
-            "catalog_hash": catalog_hash(assets),
+            "catalog_hash": catalog_hash(library),
             "index": config.to_dict(),
         }
         return cls(np.concatenate(vectors), np.concatenate(rows), [a.asset_id for a in assets],
@@ -252,11 +256,14 @@ class AssetIndex:
             ok = rows >= 0
             sims, rows = sims[ok], rows[ok]
         else:
-            cand = self._by_category.get(category)
-            if cand is None:
+            entry = self._by_category.get(category)
+            if entry is None:
                 return []
-            s = self.vectors[cand] @ q[0]
-            top = np.argsort(-s, kind="stable")[: min(len(cand), n_rows)]
+            cand, vecs = entry
+            s = vecs @ q[0]
+            m = min(len(cand), n_rows)
+            top = np.argpartition(-s, m - 1)[:m] if m < len(cand) else np.arange(len(cand))
+            top = top[np.argsort(-s[top], kind="stable")]
             sims, rows = s[top], cand[top]
         out: list[AssetMatch] = []
         seen: set[int] = set()
