@@ -108,7 +108,6 @@ class RenderOutput:
         instance: (H, W) uint16 instance id (0 = structure / nothing); a glass pane
             counts for its owner (a door's glass is the door).
         class_ids: (H, W) uint8 class of ``CLASS_IDS``.
-        normals_cam: (H, W, 3) float32 camera-frame normals facing the camera (0 = no hit).
         cos_incidence: (H, W) float32 cosine of the angle between ray and first-surface normal.
         timings_ms: raycast / shading times of this view.
     """
@@ -119,7 +118,6 @@ class RenderOutput:
     rgb: np.ndarray
     instance: np.ndarray
     class_ids: np.ndarray
-    normals_cam: np.ndarray
     cos_incidence: np.ndarray
     timings_ms: dict[str, float] = field(default_factory=dict)
 
@@ -153,22 +151,34 @@ class SceneRenderer:
             offsets.append(offsets[-1] + len(m.faces))
             inst.append(m.instance_id)
             cls.append(m.class_id)
-        self._face_offset = np.asarray(offsets[:-1], dtype=np.int64)
-        self._face_colors = np.concatenate([m.face_colors for m in meshes]).astype(np.float32) / 255.0
-        self._face_glass = np.concatenate([m.glass for m in meshes])
-        self._geom_instance = np.asarray(inst, dtype=np.uint16)
-        self._geom_class = np.asarray(cls, dtype=np.uint8)
-        self.n_triangles = int(offsets[-1])
-        self.n_geometries = len(meshes)
-        self._rays_cam = pixel_rays(intrinsics).astype(np.float32)  # z = 1: t_hit is z-depth
+        # Lookup tables with a last "nothing hit" entry, so that misses index it.
+        n_tri, n_geom = int(offsets[-1]), len(meshes)
+        bg = np.asarray(self.config.background_rgb, dtype=np.float32) / 255.0
+        self._face_offset = np.asarray(offsets, dtype=np.int64)  # offsets[n_geom] = n_tri
+        self._face_colors = np.vstack([np.concatenate([m.face_colors for m in meshes]).astype(np.float32) / 255.0, bg])
+        self._face_glass = np.r_[np.concatenate([m.glass for m in meshes]), False]
+        self._geom_instance = np.asarray([*inst, 0], dtype=np.uint16)
+        self._geom_class = np.asarray([*cls, 0], dtype=np.uint8)
+        self.n_triangles = n_tri
+        self.n_geometries = n_geom
+        self._rays_cam = pixel_rays(intrinsics).astype(np.float32).reshape(-1, 3)  # z = 1: t_hit is z-depth
+        self._inv_len = (1.0 / np.linalg.norm(self._rays_cam, axis=1)).astype(np.float32)
         self._invalid = np.uint32(o3d.t.geometry.RaycastingScene.INVALID_ID)
         L = np.asarray(self.config.light_direction, dtype=np.float32)
         self._light = L / np.linalg.norm(L)
+        # Gamma as a lookup table on 10-bit linear values.
+        self._gamma_lut = (np.linspace(0.0, 1.0, 1024) ** self.config.gamma * 255.0 + 0.5).astype(np.uint8)
 
     def _cast(self, origins: np.ndarray, directions: np.ndarray) -> dict[str, np.ndarray]:
         rays = np.concatenate([origins, directions], axis=-1).astype(np.float32)
         out = self._scene.cast_rays(self._o3d.core.Tensor(rays), nthreads=self.config.threads)
         return {k: out[k].numpy() for k in ("t_hit", "geometry_ids", "primitive_ids", "primitive_normals")}
+
+    def _faces(self, gid: np.ndarray, pid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Clamped geometry ids (misses -> sentinel) and global face ids (misses -> sentinel)."""
+        g = np.minimum(gid, self.n_geometries).astype(np.int64)
+        face = np.where(gid != self._invalid, self._face_offset[g] + pid.astype(np.int64), self.n_triangles)
+        return g, face
 
     def render(self, T_world_cam: np.ndarray) -> RenderOutput:
         """Render the view of a camera at ``T_world_cam`` (4, 4), OpenCV axes."""
@@ -177,88 +187,60 @@ class SceneRenderer:
         H, W = self.intrinsics.shape
         t0 = time.perf_counter()
         R = T[:3, :3].astype(np.float32)
-        dirs = self._rays_cam @ R.T  # (H, W, 3) world, scaled so that t = z-depth
-        origin = np.broadcast_to(T[:3, 3].astype(np.float32), dirs.shape)
-        hit = self._cast(origin, dirs)
-        t_hit = hit["t_hit"]
-        gid = hit["geometry_ids"]
-        pid = hit["primitive_ids"]
-        normals = hit["primitive_normals"]
+        dirs = self._rays_cam @ R.T  # (N, 3) world, scaled so that t = z-depth
+        origin = T[:3, 3].astype(np.float32)
+        hit = self._cast(np.broadcast_to(origin, dirs.shape), dirs)
+        t_hit, gid, normals = hit["t_hit"], hit["geometry_ids"], hit["primitive_normals"]
         valid = gid != self._invalid
-        face = np.zeros(gid.shape, dtype=np.int64)
-        face[valid] = self._face_offset[gid[valid]] + pid[valid]
-        glass = np.zeros(gid.shape, dtype=bool)
-        glass[valid] = self._face_glass[face[valid]]
+        g, face = self._faces(gid, hit["primitive_ids"])
+        glass = self._face_glass[face]
         depth = np.where(valid, t_hit, 0.0).astype(np.float32)
-        instance = np.zeros(gid.shape, dtype=np.uint16)
-        instance[valid] = self._geom_instance[gid[valid]]
-        classes = np.zeros(gid.shape, dtype=np.uint8)
-        classes[valid] = self._geom_class[gid[valid]]
+        instance = self._geom_instance[g]
+        classes = self._geom_class[g]
+        ndotd = np.einsum("ij,ij->i", normals, dirs)
+        cos_inc = np.abs(ndotd) * self._inv_len
 
-        # Continue rays through glass (up to two panes) to find what is behind.
-        through_t = t_hit.copy()
-        through_gid, through_face, through_n = gid.copy(), face.copy(), normals.copy()
-        pending = np.flatnonzero(glass.ravel())
-        t_acc = t_hit.ravel()[pending].copy()
-        for _ in range(3):
-            if len(pending) == 0:
-                break
-            d = dirs.reshape(-1, 3)[pending]
-            o = origin.reshape(-1, 3)[pending] + d * (t_acc + 1e-3)[:, None]
-            h2 = self._cast(o, d)
-            g2 = h2["geometry_ids"]
-            ok = g2 != self._invalid
-            t2 = np.where(ok, t_acc + 1e-3 + h2["t_hit"], np.inf)
-            f2 = np.zeros(len(pending), dtype=np.int64)
-            f2[ok] = self._face_offset[g2[ok]] + h2["primitive_ids"][ok]
-            through_t.ravel()[pending] = t2
-            through_gid.ravel()[pending] = g2
-            through_face.ravel()[pending] = f2
-            through_n.reshape(-1, 3)[pending] = h2["primitive_normals"]
-            still = ok.copy()
-            still[ok] = self._face_glass[f2[ok]]
-            pending, t_acc = pending[still], t2[still]
-        through_valid = (through_gid != self._invalid) & np.isfinite(through_t)
-        depth_through = np.where(through_valid, through_t, 0.0).astype(np.float32)
+        # Continue rays through glass (up to three panes) to the surface behind.
+        t_sh, face_sh, n_sh, ndotd_sh = t_hit, face, normals, ndotd
+        if glass.any():
+            t_sh, face_sh, n_sh = t_hit.copy(), face.copy(), normals.copy()
+            pending = np.flatnonzero(glass)
+            t_acc = t_hit[pending].copy()
+            for _ in range(3):
+                if len(pending) == 0:
+                    break
+                d = dirs[pending]
+                h2 = self._cast(origin + d * (t_acc + 1e-3)[:, None], d)
+                _, f2 = self._faces(h2["geometry_ids"], h2["primitive_ids"])
+                t2 = t_acc + 1e-3 + h2["t_hit"]
+                t_sh[pending], face_sh[pending], n_sh[pending] = t2, f2, h2["primitive_normals"]
+                still = self._face_glass[f2]
+                pending, t_acc = pending[still], t2[still]
+            ndotd_sh = np.einsum("ij,ij->i", n_sh, dirs)
+        hit_sh = face_sh != self.n_triangles
+        depth_through = np.where(hit_sh, t_sh, 0.0).astype(np.float32)
         t1 = time.perf_counter()
 
-        # Shading of the first opaque surface.
-        dir_len = np.linalg.norm(dirs, axis=-1)
-        n = _facing(through_n, dirs)
-        head = np.clip(np.abs(np.einsum("hwc,hwc->hw", n, dirs)) / dir_len, 0.0, 1.0)
-        # Downward-facing surfaces (table undersides) get ambient and headlight only.
-        over = np.clip(n @ self._light, 0.0, 1.0)
-        light = cfg.ambient + cfg.overhead * over + cfg.headlight * head
-        dist = np.where(through_valid, through_t * dir_len, 0.0)
-        light = light * (1.0 / (1.0 + (dist / cfg.falloff_m) ** 2))
-        albedo = np.zeros((H, W, 3), dtype=np.float32)
-        albedo[through_valid] = self._face_colors[through_face[through_valid]]
-        rgb = albedo * light[..., None]
+        # Lambert shading of the first opaque surface; normals are flipped to face the camera.
+        head = np.abs(ndotd_sh) * self._inv_len
+        over = np.clip(-np.sign(ndotd_sh) * (n_sh @ self._light), 0.0, 1.0)
+        dist = np.where(hit_sh, t_sh, 0.0) / self._inv_len
+        light = (cfg.ambient + cfg.overhead * over + cfg.headlight * head) / (1.0 + (dist / cfg.falloff_m) ** 2)
+        light = np.where(hit_sh | glass, light, 1.0).astype(np.float32)
+        rgb = self._face_colors[face_sh] * light[:, None]
         if glass.any():
-            tint = np.asarray(cfg.glass_tint, dtype=np.float32)
-            sky = np.asarray([0.80, 0.88, 0.95], dtype=np.float32)
-            rgb[glass] = rgb[glass] * tint * (1.0 - cfg.glass_reflect) + cfg.glass_reflect * sky
-        rgb = np.clip(rgb, 0.0, 1.0) ** cfg.gamma
-        rgb8 = (rgb * 255.0 + 0.5).astype(np.uint8)
-        rgb8[~through_valid & ~glass] = np.asarray(cfg.background_rgb, dtype=np.uint8)
-        n_first = _facing(normals, dirs)
-        normals_cam = np.where(valid[..., None], n_first @ R, 0.0).astype(np.float32)
-        cos_inc = np.where(valid, np.abs(np.einsum("hwc,hwc->hw", n_first, dirs)) / dir_len, 0.0)
+            tint = np.asarray(cfg.glass_tint, dtype=np.float32) * (1.0 - cfg.glass_reflect)
+            sky = cfg.glass_reflect * np.asarray([0.80, 0.88, 0.95], dtype=np.float32)
+            rgb[glass] = rgb[glass] * tint + sky
+        rgb8 = self._gamma_lut[np.minimum(rgb * 1023.0, 1023.0).astype(np.uint16)]
         t2_ = time.perf_counter()
         return RenderOutput(
-            depth_m=depth,
-            depth_through_m=depth_through,
-            glass=glass,
-            rgb=rgb8,
-            instance=instance,
-            class_ids=classes,
-            normals_cam=normals_cam,
-            cos_incidence=cos_inc.astype(np.float32),
+            depth_m=depth.reshape(H, W),
+            depth_through_m=depth_through.reshape(H, W),
+            glass=glass.reshape(H, W),
+            rgb=rgb8.reshape(H, W, 3),
+            instance=instance.reshape(H, W),
+            class_ids=classes.reshape(H, W),
+            cos_incidence=np.where(valid, cos_inc, 0.0).astype(np.float32).reshape(H, W),
             timings_ms={"raycast": (t1 - t0) * 1e3, "shading": (t2_ - t1) * 1e3},
         )
-
-
-def _facing(normals: np.ndarray, dirs: np.ndarray) -> np.ndarray:
-    """(H, W, 3) normals flipped, where needed, to face against the viewing rays."""
-    back = np.einsum("hwc,hwc->hw", normals, dirs) > 0
-    return np.where(back[..., None], -normals, normals)

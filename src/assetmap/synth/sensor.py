@@ -18,7 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass, fields, replace
 
 import numpy as np
-from scipy import ndimage
+from scipy import ndimage, special
 
 from assetmap.geometry.se3 import check_transform, rot_z, wrap_angle, yaw_of
 from assetmap.synth.render import RenderOutput
@@ -106,36 +106,36 @@ class SensorModel:
 
     def __init__(self, config: SensorConfig | None = None) -> None:
         self.config = config or SensorConfig()
+        self._vig: np.ndarray | None = None
 
     def depth(self, render: RenderOutput, rng: np.random.Generator) -> np.ndarray:
         """(H, W) float32 measured depth, metres, 0 = invalid."""
         cfg = self.config
         depth = render.depth_m.astype(np.float32).copy()
         H, W = depth.shape
-        valid = depth > 0
         if cfg.glass and render.glass.any():
             # IR passes glass: mostly no match, in patches the surface behind is seen.
             behind = _blob_field(render.glass.shape, rng, sigma_px=6.0) < cfg.glass_behind_prob
             g = render.glass
             depth[g] = np.where(behind[g], render.depth_through_m[g], 0.0)
-            valid = depth > 0
         if cfg.flying_pixels:
-            depth = _flying_pixels(depth, valid, cfg, rng)
-            valid = depth > 0
+            depth = _flying_pixels(depth, cfg, rng)
         if cfg.depth_noise:
-            noise = rng.standard_normal((H, W)).astype(np.float32)
-            depth = np.where(valid, depth + noise * depth_sigma(depth, cfg).astype(np.float32), 0.0)
-            depth = np.where(depth > 0, depth, 0.0)
+            noise = rng.standard_normal((H, W), dtype=np.float32)
+            sigma = cfg.depth_sigma0_m + cfg.depth_sigma_k * depth * depth
+            depth = np.where(depth > 0, depth + noise * sigma.astype(np.float32), 0.0)
+            depth = np.maximum(depth, 0.0)
         if cfg.holes:
-            drop = rng.random((H, W)) < cfg.dropout_prob
-            inc = np.degrees(np.arccos(np.clip(render.cos_incidence, 0.0, 1.0)))
-            over = np.clip((inc - cfg.grazing_deg) / (90.0 - cfg.grazing_deg), 0.0, 1.0)
-            drop |= rng.random((H, W)) < over
+            u = rng.random((H, W), dtype=np.float32)
+            # Dropout grows from 0 at the grazing angle to 1 at 90 degrees incidence.
+            cos_g = np.float32(np.cos(np.radians(cfg.grazing_deg)))
+            p_graze = np.clip((cos_g - render.cos_incidence) / cos_g, 0.0, 1.0)
+            drop = u < np.maximum(p_graze, cfg.dropout_prob)
             drop |= _blob_holes((H, W), cfg, rng)
             depth[drop] = 0.0
         if cfg.range_limits:
             depth[(depth < cfg.min_range_m) | (depth > cfg.max_range_m)] = 0.0
-        return depth.astype(np.float32)
+        return depth.astype(np.float32, copy=False)
 
     def rgb(
         self, render: RenderOutput, rng: np.random.Generator, blur_px: np.ndarray | None = None
@@ -149,17 +149,23 @@ class SensorModel:
                 ``image_motion_px``. None: no motion blur.
         """
         cfg = self.config
-        img = render.rgb.astype(np.float32)
+        img = render.rgb
         if cfg.motion_blur and blur_px is not None:
             img = _motion_blur(img, np.asarray(blur_px, dtype=np.float64))
-        if cfg.rgb_noise:
-            H, W = img.shape[:2]
+        if not cfg.rgb_noise:
+            return np.ascontiguousarray(img, dtype=np.uint8) if img.dtype != np.uint8 else img.copy()
+        img = img.astype(np.float32) * self._vignette(img.shape[:2])[..., None]
+        sigma = np.sqrt(cfg.rgb_read_sigma**2 + cfg.rgb_shot_gain * img)
+        img += sigma * rng.standard_normal(img.shape, dtype=np.float32)
+        return np.clip(img + 0.5, 0, 255).astype(np.uint8)
+
+    def _vignette(self, shape: tuple[int, int]) -> np.ndarray:
+        if self._vig is None or self._vig.shape != shape:
+            H, W = shape
             yy, xx = np.mgrid[0:H, 0:W].astype(np.float32)
             r2 = ((xx - W / 2) / (W / 2)) ** 2 + ((yy - H / 2) / (H / 2)) ** 2
-            img *= (1.0 - cfg.vignetting * r2 / 2.0)[..., None]
-            sigma = np.sqrt(cfg.rgb_read_sigma**2 + cfg.rgb_shot_gain * np.clip(img, 0, None))
-            img += sigma * rng.standard_normal(img.shape).astype(np.float32)
-        return np.clip(img + 0.5, 0, 255).astype(np.uint8)
+            self._vig = (1.0 - self.config.vignetting * r2 / 2.0).astype(np.float32)
+        return self._vig
 
     def image_motion_px(self, T_prev: np.ndarray, T_cur: np.ndarray, dt_s: float, fx: float) -> np.ndarray:
         """(2,) pixels the image centre moves during one exposure, from the camera's rotation."""
@@ -181,9 +187,10 @@ def _blob_field(shape: tuple[int, int], rng: np.random.Generator, sigma_px: floa
     s = 4
     small = rng.standard_normal((H // s + 2, W // s + 2))
     small = ndimage.gaussian_filter(small, sigma_px / s)
+    small /= max(float(small.std()), 1e-12)
     big = ndimage.zoom(small, s, order=1)[:H, :W]
-    ranks = np.argsort(np.argsort(big.ravel()))
-    return (ranks / max(big.size - 1, 1)).reshape(H, W)
+    # Gaussian field -> uniform marginals (probability integral transform).
+    return special.ndtr(big / max(float(big.std()), 1e-12))
 
 
 def _blob_holes(shape: tuple[int, int], cfg: SensorConfig, rng: np.random.Generator) -> np.ndarray:
@@ -203,48 +210,45 @@ def _blob_holes(shape: tuple[int, int], cfg: SensorConfig, rng: np.random.Genera
     return mask
 
 
-def _flying_pixels(depth: np.ndarray, valid: np.ndarray, cfg: SensorConfig, rng: np.random.Generator) -> np.ndarray:
-    """Edge pixels read a random mix of their depth and a neighbour's (or drop out)."""
-    d = np.where(valid, depth, np.nan)
+def _flying_pixels(depth: np.ndarray, cfg: SensorConfig, rng: np.random.Generator) -> np.ndarray:
+    """Edge pixels read a random mix of their depth and a neighbour's across the edge."""
     out = depth.copy()
-    H, W = depth.shape
-    # Largest depth jump to the 4-neighbours, and the neighbour's depth.
-    best_jump = np.zeros_like(depth)
     other = np.zeros_like(depth)
-    for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0)):
-        nb = np.full_like(d, np.nan)
-        ys = slice(max(dy, 0), H + min(dy, 0))
-        yd = slice(max(-dy, 0), H + min(-dy, 0))
-        xs = slice(max(dx, 0), W + min(dx, 0))
-        xd = slice(max(-dx, 0), W + min(-dx, 0))
-        nb[yd, xd] = d[ys, xs]
-        jump = np.abs(nb - d)
-        jump = np.where(np.isfinite(jump), jump, 0.0)
-        better = jump > best_jump
-        best_jump = np.where(better, jump, best_jump)
-        other = np.where(better, nb, other)
-    edge = valid & (best_jump > cfg.edge_jump_m)
-    fly = edge & (rng.random(depth.shape) < cfg.flying_prob)
-    t = rng.uniform(0.15, 0.85, size=depth.shape).astype(np.float32)
-    out[fly] = (1 - t[fly]) * depth[fly] + t[fly] * other[fly]
+    jump = np.zeros_like(depth)
+    # Horizontal and vertical neighbour pairs; each pixel keeps its largest jump.
+    for axis in (1, 0):
+        a = depth[:, :-1] if axis == 1 else depth[:-1]
+        b = depth[:, 1:] if axis == 1 else depth[1:]
+        j = np.where((a > 0) & (b > 0), np.abs(a - b), 0.0)
+        for theirs, sl in ((b, np.s_[:, :-1] if axis == 1 else np.s_[:-1]),
+                           (a, np.s_[:, 1:] if axis == 1 else np.s_[1:])):
+            better = j > jump[sl]
+            jump[sl] = np.where(better, j, jump[sl])
+            other[sl] = np.where(better, theirs, other[sl])
+    edge = np.flatnonzero((jump > cfg.edge_jump_m).ravel())
+    if len(edge) == 0:
+        return out
+    fly = edge[rng.random(len(edge)) < cfg.flying_prob]
+    t = rng.uniform(0.15, 0.85, size=len(fly)).astype(np.float32)
+    flat = out.ravel()
+    flat[fly] = (1 - t) * depth.ravel()[fly] + t * other.ravel()[fly]
     return out
 
 
 def _motion_blur(img: np.ndarray, motion: np.ndarray) -> np.ndarray:
-    """Average of shifted copies along the motion vector (clamped at the borders)."""
+    """Average of up to 7 shifted copies along the motion vector (edges clamped)."""
     length = float(np.hypot(*motion))
-    n = int(min(np.ceil(length), 15))
-    if n < 1:
+    if length < 1.0:
         return img
-    acc = np.zeros_like(img)
+    taps = int(min(np.ceil(length), 6)) + 1
     H, W = img.shape[:2]
-    for k in range(n + 1):
-        f = k / n - 0.5
+    pad = int(np.ceil(length / 2)) + 1
+    padded = np.pad(img, ((pad, pad), (pad, pad), (0, 0)), mode="edge").astype(np.uint16)
+    acc = np.zeros(img.shape, dtype=np.uint16)
+    for f in np.linspace(-0.5, 0.5, taps):
         du, dv = int(round(f * motion[0])), int(round(f * motion[1]))
-        ys = np.clip(np.arange(H) + dv, 0, H - 1)
-        xs = np.clip(np.arange(W) + du, 0, W - 1)
-        acc += img[ys][:, xs]
-    return acc / (n + 1)
+        acc += padded[pad + dv:pad + dv + H, pad + du:pad + du + W]
+    return ((acc + taps // 2) // taps).astype(np.uint8)
 
 
 def odometry_poses(T_world_cam_gt: np.ndarray, config: SensorConfig, rng: np.random.Generator) -> np.ndarray:
