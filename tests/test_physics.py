@@ -185,36 +185,55 @@ def test_settle_with_reranking_replaces_and_settles_again(cfg, colliders, mesh_f
     assert [h["moved_to_free_space"] for h in result.history] == [[0], []]
 
 
-def test_decomposition_cache_is_reused(cfg, mesh_for, tmp_path):
+def _l_block():
+    """One connected, concave solid: an L-shaped prism (a corner sofa's footprint)."""
+    import trimesh
+    from shapely.geometry import Polygon
+
+    outline = Polygon([(0, 0), (1.0, 0), (1.0, 0.4), (0.4, 0.4), (0.4, 1.0), (0, 1.0)])
+    return trimesh.creation.extrude_polygon(outline, 0.5)
+
+
+def test_modelled_furniture_decomposes_per_component(colliders, mesh_for):
+    parts = colliders.get("box_chair", mesh_for("box_chair"))
+    assert parts.method == "components" and parts.n_parts == 6  # seat, 4 legs, back rest
+    # Exact: the boxes' volumes (the back rest overlaps the seat by 4 cm x 45 cm x 2.5 cm).
+    expected = 0.45 * 0.45 * 0.05 + 4 * 0.04 * 0.04 * 0.425 + 0.04 * 0.45 * 0.45
+    assert parts.volume_m3 == pytest.approx(expected, rel=1e-6)
+
+
+def test_decomposition_cache_is_reused(tmp_path):
     coarse = DecompositionConfig.coarse()
-    first = ColliderCache(tmp_path, coarse).get("box_chair", mesh_for("box_chair"))
-    assert not first.cached and first.method == "coacd" and first.n_parts >= 3
-    again = ColliderCache(tmp_path, coarse).get("box_chair", mesh_for("box_chair"))  # a new process, same disk
+    first = ColliderCache(tmp_path, coarse).get("l_block", _l_block())
+    assert not first.cached and first.method == "coacd" and first.n_parts >= 2
+    assert first.volume_m3 == pytest.approx(0.64 * 0.5, rel=0.15)
+    again = ColliderCache(tmp_path, coarse).get("l_block", _l_block())  # a new process, same disk
     assert again.cached and again.path == first.path and again.seconds == 0.0
     assert again.n_parts == first.n_parts and again.volume_m3 == pytest.approx(first.volume_m3)
     mtime = first.path.stat().st_mtime_ns
-    ColliderCache(tmp_path, coarse).get("box_chair", mesh_for("box_chair"))
+    ColliderCache(tmp_path, coarse).get("l_block", _l_block())
     assert first.path.stat().st_mtime_ns == mtime  # not rewritten
     # A different setting or an edited mesh is a different entry.
-    hull = ColliderCache(tmp_path, DecompositionConfig(method="hull")).get("box_chair", mesh_for("box_chair"))
+    hull = ColliderCache(tmp_path, DecompositionConfig(method="hull")).get("l_block", _l_block())
     assert hull.path != first.path and hull.n_parts == 1
-    edited = mesh_for("box_chair").copy()
+    edited = _l_block()
     edited.vertices[:, 0] *= 1.1
-    assert ColliderCache(tmp_path, DecompositionConfig(method="hull")).get("box_chair", edited).path != hull.path
+    assert ColliderCache(tmp_path, DecompositionConfig(method="hull")).get("l_block", edited).path != hull.path
 
 
-def test_collider_parts_stay_inside_mesh_bounds(colliders, mesh_for):
+def test_collider_parts_stay_inside_mesh_bounds(tmp_path):
     import trimesh
 
     from assetmap.physics.collision import _read_parts
 
-    parts = colliders.get("box_table", mesh_for("box_table"))
-    mesh = trimesh.util.concatenate(_read_parts(parts.path))
-    bounds = mesh_for("box_table").bounds
-    assert np.all(mesh.bounds[0] >= bounds[0] - 1e-6) and np.all(mesh.bounds[1] <= bounds[1] + 1e-6)
-    assert len(_read_parts(parts.path)) == parts.n_parts
-    # The decomposition is tight: much less volume than the table's single hull.
-    assert parts.volume_m3 < 0.5 * mesh_for("box_table").convex_hull.volume
+    block = _l_block()
+    parts = ColliderCache(tmp_path, DecompositionConfig.coarse()).get("l_block", block)
+    hulls = _read_parts(parts.path)
+    assert len(hulls) == parts.n_parts
+    merged = trimesh.util.concatenate(hulls)
+    assert np.all(merged.bounds[0] >= block.bounds[0] - 1e-6) and np.all(merged.bounds[1] <= block.bounds[1] + 1e-6)
+    # Tighter than the single hull, which fills the L's notch.
+    assert parts.volume_m3 < 0.9 * block.convex_hull.volume
 
 
 def test_convex_mesh_is_one_part_and_failures_fall_back(monkeypatch, tmp_path, caplog):
@@ -228,7 +247,7 @@ def test_convex_mesh_is_one_part_and_failures_fall_back(monkeypatch, tmp_path, c
     monkeypatch.setattr(collision_mod, "_coacd", broken)
     monkeypatch.setattr(collision_mod, "_vhacd", broken)
     with caplog.at_level(logging.WARNING, logger="assetmap.physics.collision"):
-        parts = ColliderCache(tmp_path).get("box_chair", box_asset("box_chair"))
+        parts = ColliderCache(tmp_path).get("l_block", _l_block())
     assert parts.method == "hull" and parts.n_parts == 1
     assert "coacd decomposition failed" in caplog.text and "vhacd decomposition failed" in caplog.text
 
@@ -264,7 +283,6 @@ def test_bad_inputs_are_clear_errors(cfg, colliders, mesh_for):
         ColliderCache().get("empty", trimesh.Trimesh())
 
 
-@pytest.mark.slow
 def test_fifty_object_scene_settles_plausibly(cfg, colliders, mesh_for):
     scene = grid_scene(50, np.random.default_rng(3))
     result = settle(scene, mesh_for, cfg, colliders=colliders)

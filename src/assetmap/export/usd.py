@@ -126,7 +126,7 @@ def _copy_asset(src: Path, dest_dir: Path) -> Path:
 def _resolve_assets(assets: AssetUsdFor | str | Path) -> AssetUsdFor:
     if callable(assets):
         return assets
-    from assetmap.assets import AssetLibrary  # the library's catalog knows each asset's USD
+    from assetmap.assets.library import AssetLibrary  # its catalog knows each asset's USD
 
     lib = AssetLibrary.load(Path(assets))
     return lambda asset_id: lib[asset_id].usd_path

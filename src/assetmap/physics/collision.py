@@ -44,7 +44,8 @@ class ConvexParts:
         n_parts: number of convex parts.
         volume_m3: summed volume of the parts at scale 1, m^3.
         centroid: (3,) volume centroid of the parts, asset frame, metres.
-        method: what produced them: "coacd", "vhacd", "hull" or "convex-input".
+        method: what produced them: "convex-input", "components" (one hull per convex
+            connected component), "components+coacd", "coacd", "vhacd" or "hull".
         key: cache key (mesh hash + settings).
         seconds: decomposition time of this call (0 when read from the cache).
         cached: whether the parts were read from the cache.
@@ -132,24 +133,19 @@ def _vhacd(mesh: trimesh.Trimesh, cfg: DecompositionConfig) -> list[tuple[np.nda
         return [(p.vertices, p.faces) for p in _read_parts(dst)]
 
 
-def decompose(asset_id: str, mesh: trimesh.Trimesh, cfg: DecompositionConfig) -> tuple[list[trimesh.Trimesh], str]:
-    """Convex parts of ``mesh`` (asset frame) and the method that produced them.
+def _is_convex(mesh: trimesh.Trimesh, tolerance: float) -> bool:
+    try:
+        return bool(mesh.is_volume and mesh.volume >= (1.0 - tolerance) * mesh.convex_hull.volume)
+    except Exception:  # qhull on a flat piece
+        return False
 
-    Tries ``cfg.method`` first and falls back along coacd -> vhacd -> hull, logging a
-    warning at each fallback. A mesh that is already convex (volume within
-    ``cfg.convex_tolerance`` of its hull's) is its own single part.
-    """
-    _check_mesh(asset_id, mesh)
+
+def _decompose_whole(asset_id: str, mesh: trimesh.Trimesh, cfg: DecompositionConfig,
+                     chain: list[str]) -> tuple[list[trimesh.Trimesh], str]:
     bounds = np.asarray(mesh.bounds, dtype=np.float64)
-    hull = mesh.convex_hull
-    if mesh.is_volume and mesh.volume >= (1.0 - cfg.convex_tolerance) * hull.volume:
-        return [hull], "convex-input"
-    chain = {"coacd": ["coacd", "vhacd", "hull"], "vhacd": ["vhacd", "hull"], "hull": ["hull"]}
-    if cfg.method not in chain:
-        raise ValueError(f"decomposition method must be one of {sorted(chain)}, got {cfg.method!r}")
-    for method in chain[cfg.method]:
+    for method in chain:
         if method == "hull":
-            return [hull], "hull"
+            return _hulls([(mesh.vertices, mesh.faces)], bounds), "hull"
         try:
             raw = _coacd(mesh, cfg) if method == "coacd" else _vhacd(mesh, cfg)
             parts = _hulls(raw, bounds)
@@ -158,7 +154,45 @@ def decompose(asset_id: str, mesh: trimesh.Trimesh, cfg: DecompositionConfig) ->
             log.warning("asset %r: %s produced no usable convex part, falling back", asset_id, method)
         except Exception as e:  # any decomposer failure falls back to the next one
             log.warning("asset %r: %s decomposition failed (%s), falling back", asset_id, method, e)
-    raise AssertionError("unreachable")
+    raise AssertionError("unreachable: the chain ends with 'hull'")
+
+
+def decompose(asset_id: str, mesh: trimesh.Trimesh, cfg: DecompositionConfig) -> tuple[list[trimesh.Trimesh], str]:
+    """Convex parts of ``mesh`` (asset frame) and the method that produced them.
+
+    A mesh that is already convex (volume within ``cfg.convex_tolerance`` of its
+    hull's) is its own single part ("convex-input"). With ``cfg.split_components``
+    every connected component that is convex becomes one part and only the others are
+    decomposed ("components", or "components+<method>"). Decomposition tries
+    ``cfg.method`` and falls back along coacd -> vhacd -> hull, logging a warning at
+    each fallback.
+    """
+    _check_mesh(asset_id, mesh)
+    chain = {"coacd": ["coacd", "vhacd", "hull"], "vhacd": ["vhacd", "hull"], "hull": ["hull"]}
+    if cfg.method not in chain:
+        raise ValueError(f"decomposition method must be one of {sorted(chain)}, got {cfg.method!r}")
+    if _is_convex(mesh, cfg.convex_tolerance):
+        return [mesh.convex_hull], "convex-input"
+    if cfg.method == "hull" or not cfg.split_components:
+        return _decompose_whole(asset_id, mesh, cfg, chain[cfg.method])
+    components = mesh.split(only_watertight=False)
+    if not 1 < len(components) <= cfg.max_components:
+        return _decompose_whole(asset_id, mesh, cfg, chain[cfg.method])
+    parts: list[trimesh.Trimesh] = []
+    used: set[str] = set()
+    for comp in components:
+        if len(comp.vertices) < 4:
+            continue
+        if _is_convex(comp, cfg.component_tolerance) or not comp.is_volume:
+            # Open pieces (a single-sided panel) get their hull too; flat ones drop out.
+            parts.extend(_hulls([(comp.vertices, comp.faces)], np.asarray(comp.bounds)))
+            continue
+        sub, method = _decompose_whole(asset_id, comp, cfg, chain[cfg.method])
+        parts.extend(sub)
+        used.add(method)
+    if not parts:
+        return _decompose_whole(asset_id, mesh, cfg, chain[cfg.method])
+    return parts, "+".join(["components", *sorted(used)])
 
 
 def _write_parts(path: Path, parts: list[trimesh.Trimesh]) -> None:

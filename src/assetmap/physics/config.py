@@ -26,6 +26,13 @@ class DecompositionConfig:
 
     method: str = "coacd"
     """"coacd" (default, falls back to V-HACD then the convex hull), "vhacd" or "hull"."""
+    split_components: bool = True
+    """Decompose per connected component: a convex component (most parts of modelled
+    furniture: boards, legs, cushions) is its own hull; only the others go to ``method``."""
+    component_tolerance: float = 0.05
+    """A component whose volume is within this fraction of its hull's counts as convex."""
+    max_components: int = 128
+    """Above this many components the mesh is decomposed as a whole."""
     threshold: float = 0.05
     """CoACD concavity threshold (smaller = more, tighter parts, slower)."""
     max_convex_hulls: int = 16
@@ -50,7 +57,8 @@ class DecompositionConfig:
         return (
             f"{self.method}|{self.threshold:g}|{self.max_convex_hulls}|{self.resolution}|"
             f"{self.preprocess_resolution}|{self.mcts_iterations}|{self.mcts_nodes}|"
-            f"{self.mcts_max_depth}|{self.seed}|{self.convex_tolerance:g}"
+            f"{self.mcts_max_depth}|{self.seed}|{self.convex_tolerance:g}|"
+            f"{int(self.split_components)}|{self.component_tolerance:g}|{self.max_components}"
         )
 
     @classmethod
