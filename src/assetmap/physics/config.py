@@ -82,9 +82,16 @@ class SettleConfig:
     """Simulated time limit of the gravity-free de-penetration phase, seconds."""
     depenetration_tolerance_m: float = 0.002
     """De-penetration ends once no contact is deeper than this, metres."""
-    rest_linear_mps: float = 0.01
+    solver_iterations: int = 50
+    """Contact solver iterations per step (PyBullet's default; fewer is faster and softer)."""
+    max_lift_m: float = 0.15
+    """An object still interlocked after de-penetration (a monitor's stand through a
+    desk top) is lifted out of its support by up to this much, metres."""
+    max_speed_mps: float = 5.0
+    """Speeds are clamped to this (m/s): a guard against explosions, logged when used."""
+    rest_linear_mps: float = 0.02
     """An object rests when its speed stays below this, m/s..."""
-    rest_angular_radps: float = 0.05
+    rest_angular_radps: float = 0.1
     """...and its angular speed below this, rad/s."""
     rest_window_s: float = 0.1
     """For this long (simulated seconds), checked for all objects at once."""

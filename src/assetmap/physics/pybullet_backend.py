@@ -7,12 +7,16 @@ Settling runs in two phases:
    adding momentum) and all velocities are zeroed afterwards, so deep initial overlaps
    (a chair registered 5 cm into a table) separate quasi-statically instead of
    exploding. It ends when no contact is deeper than ``depenetration_tolerance_m``.
+   Pairs still interlocked after it (a monitor's stand pushed through a desk top, which
+   the minimal-translation push cannot undo) are separated by lifting the upper body
+   (higher bottom, else the lighter one) by up to ``max_lift_m``.
 2. **Gravity** until every dynamic body has stayed below the rest thresholds for
    ``rest_window_s``, or ``max_time_s``.
 
 Upright objects have their roll and pitch inertia raised a thousandfold over the largest
-principal inertia: gravity and contacts still translate and yaw them, but cannot tip
-them over (the paper's yaw-only placement).
+principal inertia, and any roll/pitch rate or tilt left over is removed at every rest
+check: gravity and contacts still translate and yaw them, but cannot tip them over
+(the paper's yaw-only placement). Speeds above ``max_speed_mps`` are clamped.
 """
 
 from __future__ import annotations
@@ -38,6 +42,7 @@ _UPRIGHT_INERTIA_FACTOR = 1e3
 _SUPPORT_QUERY_M = 0.5
 _SUPPORT_NORMAL_Z = 0.5
 _CHECK_EVERY_S = 1.0 / 60.0
+_STALL_STEPS = 15
 
 
 def is_available() -> bool:
@@ -83,7 +88,7 @@ class _World:
     def _build(self, bodies: Sequence[RigidBody], structure: Sequence[Structure]) -> None:
         p, cid, cfg = self.p, self.cid, self.cfg
         p.setPhysicsEngineParameter(
-            fixedTimeStep=cfg.time_step_s, numSolverIterations=50, deterministicOverlappingPairs=1,
+            fixedTimeStep=cfg.time_step_s, numSolverIterations=cfg.solver_iterations, deterministicOverlappingPairs=1,
             useSplitImpulse=1, splitImpulsePenetrationThreshold=0.0, physicsClientId=cid,
         )
         plane = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=cid)
@@ -148,19 +153,90 @@ class _World:
         T_world_com = make_transform(from_quat_wxyz([w, x, y, z]), pos)
         return T_world_com @ self.T_com_object[key]
 
-    def speeds(self) -> tuple[float, float]:
-        """Largest linear (m/s) and angular (rad/s) speed over the dynamic bodies."""
-        lin, ang = 0.0, 0.0
-        for uid in self.dynamic:
-            v, w = self.p.getBaseVelocity(uid, physicsClientId=self.cid)
-            lin = max(lin, math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2))
-            ang = max(ang, math.sqrt(w[0] ** 2 + w[1] ** 2 + w[2] ** 2))
-        return lin, ang
-
     def deepest_contact(self) -> float:
         """Deepest current contact penetration, metres (0 when none)."""
         pts = self.p.getContactPoints(physicsClientId=self.cid)
         return max([0.0, *(-c[8] for c in pts)])
+
+    def lift_interlocked(self, tolerance_m: float, max_lift_m: float, step_m: float = 0.005) -> int:
+        """Lift the upper body of every pair still penetrating deeper than ``tolerance_m``.
+
+        The body with the higher bottom (ties: the lighter one) rises in ``step_m``
+        increments until the pair is clear or it rose ``max_lift_m`` (then it goes back).
+        Returns the number of bodies lifted.
+        """
+        p, cid = self.p, self.cid
+        dynamic = set(self.dynamic)
+        pairs = {}
+        for c in p.getContactPoints(physicsClientId=cid):
+            a, b, d = c[1], c[2], c[8]
+            if d < -tolerance_m and (a in dynamic or b in dynamic) and a != b:
+                pairs[(min(a, b), max(a, b))] = min(d, pairs.get((min(a, b), max(a, b)), 0.0))
+        lifted = 0
+        for a, b in sorted(pairs, key=lambda ab: pairs[ab]):
+            if a == self.floor or b == self.floor or a in self.structure_ids or b in self.structure_ids:
+                continue
+            upper = self._upper(a, b, dynamic)
+            other = b if upper == a else a
+            pos, orn = p.getBasePositionAndOrientation(upper, physicsClientId=cid)
+            rise = step_m
+            while rise <= max_lift_m + 1e-9:
+                p.resetBasePositionAndOrientation(upper, [pos[0], pos[1], pos[2] + rise], orn, physicsClientId=cid)
+                # Fully clear (not just within tolerance), so it drops onto its support.
+                if not p.getClosestPoints(upper, other, 0.0, physicsClientId=cid):
+                    break
+                rise += step_m
+            else:
+                p.resetBasePositionAndOrientation(upper, pos, orn, physicsClientId=cid)
+                log.warning("settling: objects %s and %s stay interlocked (lift > %.2f m needed)",
+                            self.key_of.get(a), self.key_of.get(b), max_lift_m)
+                continue
+            lifted += 1
+            log.info("settling: lifted object %s by %.3f m out of object %s",
+                     self.key_of.get(upper), rise, self.key_of.get(other))
+        return lifted
+
+    def _upper(self, a: int, b: int, dynamic: set[int]) -> int:
+        if a not in dynamic:
+            return b
+        if b not in dynamic:
+            return a
+        za, zb = self.aabb(a)[0, 2], self.aabb(b)[0, 2]
+        if abs(za - zb) > 1e-3:
+            return a if za > zb else b
+        ma = self.p.getDynamicsInfo(a, -1, physicsClientId=self.cid)[0]
+        mb = self.p.getDynamicsInfo(b, -1, physicsClientId=self.cid)[0]
+        return a if ma <= mb else b
+
+    def enforce(self, upright: set[int], max_speed: float, tilt_tol_rad: float = 3e-3) -> tuple[float, float, int]:
+        """Remove roll/pitch motion and tilt of upright bodies, clamp speeds.
+
+        Returns the largest linear (m/s) and angular (rad/s) speed before the clamp and
+        how many bodies were clamped.
+        """
+        p, cid = self.p, self.cid
+        lin_max, ang_max, clamped = 0.0, 0.0, 0
+        for uid in self.dynamic:
+            v, w = p.getBaseVelocity(uid, physicsClientId=cid)
+            speed = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
+            lin_max = max(lin_max, speed)
+            fix = False
+            if uid in upright:
+                if abs(w[0]) > 1e-6 or abs(w[1]) > 1e-6:
+                    w, fix = (0.0, 0.0, w[2]), True
+                pos, (x, y, z, qw) = p.getBasePositionAndOrientation(uid, physicsClientId=cid)
+                R = from_quat_wxyz([qw, x, y, z])
+                if R[2, 2] < math.cos(tilt_tol_rad):
+                    yaw = math.atan2(R[1, 0], R[0, 0])
+                    p.resetBasePositionAndOrientation(uid, pos, [0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)],
+                                                      physicsClientId=cid)
+            ang_max = max(ang_max, math.sqrt(w[0] ** 2 + w[1] ** 2 + w[2] ** 2))
+            if speed > max_speed:
+                v, fix = tuple(c * max_speed / speed for c in v), True
+                clamped += 1
+            if fix:
+                p.resetBaseVelocity(uid, v, w, physicsClientId=cid)
+        return lin_max, ang_max, clamped
 
     def zero_velocities(self) -> None:
         for uid in self.dynamic:
@@ -195,30 +271,44 @@ class PyBulletPhysics:
             if world.dynamic:
                 p.setGravity(0, 0, 0, physicsClientId=cid)
                 n_depen = math.ceil(cfg.depenetration_max_time_s / cfg.time_step_s)
+                history: list[float] = []
+                resolved = False
                 for _ in range(n_depen):
                     p.stepSimulation(physicsClientId=cid)
                     steps += 1
                     world.zero_velocities()
-                    if world.deepest_contact() <= cfg.depenetration_tolerance_m:
+                    history.append(world.deepest_contact())
+                    if history[-1] <= cfg.depenetration_tolerance_m:
+                        resolved = True
                         break
+                    # Stuck (interlocked): the deepest contact stopped shrinking.
+                    if len(history) > _STALL_STEPS and history[-1] > 0.98 * history[-1 - _STALL_STEPS]:
+                        break
+                if not resolved:
+                    if world.lift_interlocked(cfg.depenetration_tolerance_m, cfg.max_lift_m):
+                        world.zero_velocities()
             depen_steps = steps
             at_rest, max_speed = True, 0.0
             if world.dynamic:
                 p.setGravity(0, 0, -9.81, physicsClientId=cid)
                 check = max(1, round(_CHECK_EVERY_S / cfg.time_step_s))
                 need = max(1, math.ceil(cfg.rest_window_s / (check * cfg.time_step_s)))
-                quiet, at_rest, lin = 0, False, 0.0
+                quiet, at_rest, lin, clamped = 0, False, 0.0, 0
+                upright = {world.uid[b.key] for b in bodies if b.upright and not b.static}
                 for k in range(1, math.ceil(cfg.max_time_s / cfg.time_step_s) + 1):
                     p.stepSimulation(physicsClientId=cid)
                     steps += 1
                     if k % check:
                         continue
-                    lin, ang = world.speeds()
+                    lin, ang, n_clamped = world.enforce(upright, cfg.max_speed_mps)
+                    clamped += n_clamped
                     max_speed = max(max_speed, lin)
                     quiet = quiet + 1 if (lin < cfg.rest_linear_mps and ang < cfg.rest_angular_radps) else 0
                     if quiet >= need:
                         at_rest = True
                         break
+                if clamped:
+                    log.warning("settling: clamped %d body speeds above %.1f m/s", clamped, cfg.max_speed_mps)
                 if not at_rest:
                     log.warning("settling: not at rest after %.1f s simulated (speed %.3f m/s)", cfg.max_time_s, lin)
             poses = {b.key: world.pose(b.key) if not b.static else b.T_world_object.copy() for b in bodies}
