@@ -39,15 +39,16 @@ def bench_scene(kind: str, seed: int, n_frames: int) -> dict:
     sensor = SensorModel(SensorConfig())
     rng = np.random.default_rng(0)
     idx = np.linspace(0, len(traj) - 1, n_frames).round().astype(int)
-    ray, shade, sens, total = [], [], [], []
+    ray, shade, sens, total, cpu = [], [], [], [], []
     glass_px = []
     for i in idx:
-        ts = time.perf_counter()
+        ts, cs = time.perf_counter(), time.process_time()
         r = renderer.render(traj.T_world_cam[i])
         t_s = time.perf_counter()
         sensor.depth(r, rng)
         sensor.rgb(r, rng, np.array([3.0, 0.5]))
         te = time.perf_counter()
+        cpu.append((time.process_time() - cs) * 1e3)
         ray.append(r.timings_ms["raycast"])
         shade.append(r.timings_ms["shading"])
         sens.append((te - t_s) * 1e3)
@@ -60,7 +61,7 @@ def bench_scene(kind: str, seed: int, n_frames: int) -> dict:
         "triangles": renderer.n_triangles, "floor_area_m2": round(float(scene.floorplan.area), 1),
         "generate_scene_s": round(t_scene, 3), "plan_trajectory_s": round(t_traj, 3), "bvh_build_s": round(t_build, 3),
         "ms": {"raycast": stat(ray), "shading": stat(shade), "render": stat(np.add(ray, shade)),
-               "sensor": stat(sens), "total": stat(total)},
+               "sensor": stat(sens), "total": stat(total), "total_cpu": stat(cpu)},
         "glass_pixels_mean": float(np.mean(glass_px)),
     }
 
@@ -79,10 +80,11 @@ def main() -> None:
         "# Synthetic RGB-D rendering speed",
         "",
         f"640x480, ms per frame (mean / p95) over {args.frames} frames spread along each default trajectory;",
-        f"{meta['cpu_count']} CPUs, load average at start {meta['load_average'][0]:.1f}. Target: render + sensor < 50 ms.",
+        f"{meta['cpu_count']} CPUs, load average at start {meta['load_average'][0]:.1f} (other jobs share the cores: wall",
+        "times grow with the load; `cpu` is the process CPU time, all threads). Target: render + sensor < 50 ms.",
         "",
-        "| scene | objects | triangles | raycast | shading | sensor | total | BVH build s | scene gen s |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| scene | objects | triangles | raycast | shading | sensor | total | cpu | BVH build s | scene gen s |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         def f(k: str, m: dict = r["ms"]) -> str:
@@ -90,7 +92,7 @@ def main() -> None:
 
         lines.append(
             f"| {r['scene']} | {r['objects']} | {r['triangles']:,} | {f('raycast')} | {f('shading')} | "
-            f"{f('sensor')} | {f('total')} | {r['bvh_build_s']:.2f} | {r['generate_scene_s']:.2f} |"
+            f"{f('sensor')} | {f('total')} | {f('total_cpu')} | {r['bvh_build_s']:.2f} | {r['generate_scene_s']:.2f} |"
         )
     lines += ["", "Command: `.venv/bin/python benchmarks/render.py`", ""]
     (OUT / "render.md").write_text("\n".join(lines))

@@ -82,7 +82,7 @@ class RenderConfig:
     """Strength of a light at the camera (keeps vertical surfaces readable)."""
     light_direction: tuple[float, float, float] = (0.25, 0.15, 1.0)
     """World direction towards the overhead light."""
-    falloff_m: float = 9.0
+    falloff_m: float = 18.0
     """Distance at which the brightness has dropped to half (soft room-scale falloff)."""
     glass_tint: tuple[float, float, float] = (0.78, 0.86, 0.88)
     """Multiplier on what is seen through glass."""
@@ -161,16 +161,18 @@ class SceneRenderer:
         self._geom_class = np.asarray([*cls, 0], dtype=np.uint8)
         self.n_triangles = n_tri
         self.n_geometries = n_geom
-        self._rays_cam = pixel_rays(intrinsics).astype(np.float32).reshape(-1, 3)  # z = 1: t_hit is z-depth
-        self._inv_len = (1.0 / np.linalg.norm(self._rays_cam, axis=1)).astype(np.float32)
+        rays_cam = pixel_rays(intrinsics).reshape(-1, 3)  # z = 1: t_hit is z-depth
+        self._rx = np.ascontiguousarray(rays_cam[:, 0], dtype=np.float32)
+        self._ry = np.ascontiguousarray(rays_cam[:, 1], dtype=np.float32)
+        self._inv_len = (1.0 / np.linalg.norm(rays_cam, axis=1)).astype(np.float32)
+        self._rays = np.empty((len(rays_cam), 6), dtype=np.float32)
         self._invalid = np.uint32(o3d.t.geometry.RaycastingScene.INVALID_ID)
         L = np.asarray(self.config.light_direction, dtype=np.float32)
         self._light = L / np.linalg.norm(L)
         # Gamma as a lookup table on 10-bit linear values.
         self._gamma_lut = (np.linspace(0.0, 1.0, 1024) ** self.config.gamma * 255.0 + 0.5).astype(np.uint8)
 
-    def _cast(self, origins: np.ndarray, directions: np.ndarray) -> dict[str, np.ndarray]:
-        rays = np.concatenate([origins, directions], axis=-1).astype(np.float32)
+    def _cast(self, rays: np.ndarray) -> dict[str, np.ndarray]:
         out = self._scene.cast_rays(self._o3d.core.Tensor(rays), nthreads=self.config.threads)
         return {k: out[k].numpy() for k in ("t_hit", "geometry_ids", "primitive_ids", "primitive_normals")}
 
@@ -186,10 +188,14 @@ class SceneRenderer:
         cfg = self.config
         H, W = self.intrinsics.shape
         t0 = time.perf_counter()
+        # Element-wise products only: small matrix products through BLAS spin threads.
         R = T[:3, :3].astype(np.float32)
-        dirs = self._rays_cam @ R.T  # (N, 3) world, scaled so that t = z-depth
-        origin = T[:3, 3].astype(np.float32)
-        hit = self._cast(np.broadcast_to(origin, dirs.shape), dirs)
+        rays = self._rays
+        rays[:, :3] = T[:3, 3].astype(np.float32)
+        for k in range(3):
+            rays[:, 3 + k] = R[k, 0] * self._rx + R[k, 1] * self._ry + R[k, 2]
+        dx, dy, dz = rays[:, 3], rays[:, 4], rays[:, 5]
+        hit = self._cast(rays)
         t_hit, gid, normals = hit["t_hit"], hit["geometry_ids"], hit["primitive_normals"]
         valid = gid != self._invalid
         g, face = self._faces(gid, hit["primitive_ids"])
@@ -197,7 +203,7 @@ class SceneRenderer:
         depth = np.where(valid, t_hit, 0.0).astype(np.float32)
         instance = self._geom_instance[g]
         classes = self._geom_class[g]
-        ndotd = np.einsum("ij,ij->i", normals, dirs)
+        ndotd = normals[:, 0] * dx + normals[:, 1] * dy + normals[:, 2] * dz
         cos_inc = np.abs(ndotd) * self._inv_len
 
         # Continue rays through glass (up to three panes) to the surface behind.
@@ -209,21 +215,24 @@ class SceneRenderer:
             for _ in range(3):
                 if len(pending) == 0:
                     break
-                d = dirs[pending]
-                h2 = self._cast(origin + d * (t_acc + 1e-3)[:, None], d)
+                r2 = rays[pending]
+                r2[:, :3] += r2[:, 3:] * (t_acc + 1e-3)[:, None]
+                h2 = self._cast(r2)
                 _, f2 = self._faces(h2["geometry_ids"], h2["primitive_ids"])
                 t2 = t_acc + 1e-3 + h2["t_hit"]
                 t_sh[pending], face_sh[pending], n_sh[pending] = t2, f2, h2["primitive_normals"]
                 still = self._face_glass[f2]
                 pending, t_acc = pending[still], t2[still]
-            ndotd_sh = np.einsum("ij,ij->i", n_sh, dirs)
+            ndotd_sh = n_sh[:, 0] * dx + n_sh[:, 1] * dy + n_sh[:, 2] * dz
         hit_sh = face_sh != self.n_triangles
         depth_through = np.where(hit_sh, t_sh, 0.0).astype(np.float32)
         t1 = time.perf_counter()
 
         # Lambert shading of the first opaque surface; normals are flipped to face the camera.
         head = np.abs(ndotd_sh) * self._inv_len
-        over = np.clip(-np.sign(ndotd_sh) * (n_sh @ self._light), 0.0, 1.0)
+        L = self._light
+        n_dot_l = n_sh[:, 0] * L[0] + n_sh[:, 1] * L[1] + n_sh[:, 2] * L[2]
+        over = np.clip(-np.sign(ndotd_sh) * n_dot_l, 0.0, 1.0)
         dist = np.where(hit_sh, t_sh, 0.0) / self._inv_len
         light = (cfg.ambient + cfg.overhead * over + cfg.headlight * head) / (1.0 + (dist / cfg.falloff_m) ** 2)
         light = np.where(hit_sh | glass, light, 1.0).astype(np.float32)

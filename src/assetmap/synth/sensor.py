@@ -107,6 +107,7 @@ class SensorModel:
     def __init__(self, config: SensorConfig | None = None) -> None:
         self.config = config or SensorConfig()
         self._vig: np.ndarray | None = None
+        self._bank: np.ndarray | None = None
 
     def depth(self, render: RenderOutput, rng: np.random.Generator) -> np.ndarray:
         """(H, W) float32 measured depth, metres, 0 = invalid."""
@@ -121,7 +122,7 @@ class SensorModel:
         if cfg.flying_pixels:
             depth = _flying_pixels(depth, cfg, rng)
         if cfg.depth_noise:
-            noise = rng.standard_normal((H, W), dtype=np.float32)
+            noise = self._normals(H * W, rng).reshape(H, W)
             sigma = cfg.depth_sigma0_m + cfg.depth_sigma_k * depth * depth
             depth = np.where(depth > 0, depth + noise * sigma.astype(np.float32), 0.0)
             depth = np.maximum(depth, 0.0)
@@ -154,10 +155,20 @@ class SensorModel:
             img = _motion_blur(img, np.asarray(blur_px, dtype=np.float64))
         if not cfg.rgb_noise:
             return np.ascontiguousarray(img, dtype=np.uint8) if img.dtype != np.uint8 else img.copy()
-        img = img.astype(np.float32) * self._vignette(img.shape[:2])[..., None]
-        sigma = np.sqrt(cfg.rgb_read_sigma**2 + cfg.rgb_shot_gain * img)
-        img += sigma * rng.standard_normal(img.shape, dtype=np.float32)
-        return np.clip(img + 0.5, 0, 255).astype(np.uint8)
+        levels = np.arange(256, dtype=np.float32)
+        sigma_lut = np.sqrt(cfg.rgb_read_sigma**2 + cfg.rgb_shot_gain * levels).astype(np.float32)
+        noise = self._normals(img.size, rng).reshape(img.shape) * sigma_lut[img]
+        out = img.astype(np.float32) * self._vignette(img.shape[:2])[..., None] + noise
+        return np.clip(out + 0.5, 0, 255).astype(np.uint8)
+
+    def _normals(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """``n`` standard normal float32 values: a random window of a bank drawn once from ``rng``
+        (drawing a million Gaussians per frame costs more than the rest of the sensor)."""
+        size = max(1 << 22, 2 * n)
+        if self._bank is None or len(self._bank) < size:
+            self._bank = rng.standard_normal(size, dtype=np.float32)
+        start = int(rng.integers(0, len(self._bank) - n + 1))
+        return self._bank[start:start + n]
 
     def _vignette(self, shape: tuple[int, int]) -> np.ndarray:
         if self._vig is None or self._vig.shape != shape:

@@ -96,9 +96,10 @@ def synthesize(
     write_gt_objects(out_dir / "gt" / "objects.json", scene.gt_objects(), metadata={"scene": scene.name, "seed": config.seed})
     totals = {"raycast": 0.0, "shading": 0.0, "sensor": 0.0, "write": 0.0}
     visible: dict[int, int] = {o.id: 0 for o in scene.objects}
-    samples = []
     n = len(traj)
-    sample_at = set(np.linspace(0, n - 1, min(4, n)).round().astype(int).tolist())
+    # frames.png shows, per quarter of the sequence, the frame that sees the most objects.
+    n_rows = min(4, n)
+    samples: list[tuple[int, tuple]] = [(-1, ())] * n_rows
     with FolderSequenceWriter(out_dir, K, name=f"{scene.name}_seed{config.seed}", source="synthetic", metadata=meta) as w:
         for i in range(n):
             T_gt = traj.T_world_cam[i]
@@ -116,14 +117,16 @@ def synthesize(
             w.write(frame, T_world_cam_gt=T_gt, instances=r.instance)
             t2 = time.perf_counter()
             ids, counts = np.unique(r.instance[r.instance > 0], return_counts=True)
+            q = i * n_rows // n
+            score = int(np.count_nonzero(counts >= 300))
+            if score > samples[q][0]:
+                samples[q] = (score, (rgb, depth, r.instance))
             for k, c in zip(ids.tolist(), counts.tolist(), strict=True):
                 visible[k] = max(visible.get(k, 0), c)
             totals["raycast"] += r.timings_ms["raycast"]
             totals["shading"] += r.timings_ms["shading"]
             totals["sensor"] += (t1 - t0) * 1e3
             totals["write"] += (t2 - t1) * 1e3
-            if i in sample_at:
-                samples.append((rgb, depth, r.instance))
             if on_frame is not None:
                 on_frame(i + 1, n)
     if config.scene_files:
@@ -135,7 +138,7 @@ def synthesize(
         from assetmap.synth.preview import frames_strip, topdown_png
 
         topdown_png(scene, traj.positions[:, :2]).save(out_dir / "preview.png")
-        frames_strip(samples).save(out_dir / "frames.png")
+        frames_strip([row for _, row in samples]).save(out_dir / "frames.png")
     unseen = [o.id for o in scene.objects if visible.get(o.id, 0) == 0 and o.category != "clutter"]
     if unseen:
         log.warning("%s: objects never seen by the trajectory: %s", scene.name, unseen)
