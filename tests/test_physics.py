@@ -96,6 +96,21 @@ def test_scene_at_rest_stays_at_rest(cfg, colliders, mesh_for):
     assert result.simulated_time_s < 1.0  # rest is detected early, not run to the limit
 
 
+def test_interlocked_monitor_is_lifted_out_of_the_desk(cfg, colliders, mesh_for, caplog):
+    # The monitor's foot sits below the 4 cm desk top and its neck passes through it:
+    # pushing along the shallowest direction cannot separate them.
+    scene = SceneMap([make_object(0, "box_table", 0.0, 0.0, 0.0), make_object(1, "box_monitor", 0.0, 0.0, 0.715)])
+    with caplog.at_level(logging.INFO, logger="assetmap.physics.pybullet_backend"):
+        result = settle(scene, mesh_for, cfg, colliders=colliders)
+    assert "lifted object 1" in caplog.text
+    after = plausibility(result.scene_map, mesh_for, cfg, colliders=colliders)
+    assert after["max_penetration_m"] < 0.005 and after["n_floating"] == 0
+    monitor = result.scene_map.objects[1].T_world_object
+    assert monitor[2, 3] == pytest.approx(0.76, abs=0.005)  # standing on the desk top
+    assert _tilt_deg(monitor) < 1.0
+    assert result.motion(0).translation_m < 0.02
+
+
 def test_upright_locks_roll_and_pitch(cfg, colliders, mesh_for):
     # A chair perched with half its footprint over a cabinet's edge: free, it tips over.
     scene = SceneMap([make_object(0, "box_cabinet", 0.0, 0.0, 0.0), make_object(1, "box_chair", 0.35, 0.0, 1.0)])

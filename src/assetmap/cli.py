@@ -24,6 +24,7 @@ GROUP_MODULES = [
     "assetmap.commands.synth",
     "assetmap.commands.assets",
     "assetmap.commands.index",
+    "assetmap.commands.settle",
 ]
 
 

@@ -123,9 +123,11 @@ def _copy_asset(src: Path, dest_dir: Path) -> Path:
     return flat
 
 
-def _resolve_assets(assets: AssetUsdFor | str | Path) -> AssetUsdFor:
+def _resolve_assets(assets: Any) -> AssetUsdFor:
     if callable(assets):
         return assets
+    if hasattr(assets, "__getitem__") and not isinstance(assets, (str, Path)):  # an AssetLibrary
+        return lambda asset_id: assets[asset_id].usd_path
     from assetmap.assets.library import AssetLibrary  # its catalog knows each asset's USD
 
     lib = AssetLibrary.load(Path(assets))
@@ -147,7 +149,7 @@ def _is_static(obj: MapObject, static_categories: tuple[str, ...]) -> bool:
 def write_map_usd(
     scene_map: SceneMap,
     out_path: str | Path,
-    assets: AssetUsdFor | str | Path,
+    assets: AssetUsdFor | str | Path | Any,
     *,
     mesh_for: Callable[[str], trimesh.Trimesh] | None = None,
     approximation: str = "convexDecomposition",
@@ -159,7 +161,7 @@ def write_map_usd(
     Args:
         scene_map: the map to write.
         out_path: the ``.usda`` file to write (its folder receives ``assets/``).
-        assets: asset id -> asset USD path, or the root folder of an asset library.
+        assets: asset id -> asset USD path, an ``AssetLibrary``, or the root folder of one.
         mesh_for: asset id -> mesh, used to write an asset USD for assets without one.
         approximation: ``physics:approximation`` of the colliders
             ("convexDecomposition" or "convexHull" for dynamic bodies).

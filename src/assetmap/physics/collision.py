@@ -171,6 +171,10 @@ def decompose(asset_id: str, mesh: trimesh.Trimesh, cfg: DecompositionConfig) ->
     chain = {"coacd": ["coacd", "vhacd", "hull"], "vhacd": ["vhacd", "hull"], "hull": ["hull"]}
     if cfg.method not in chain:
         raise ValueError(f"decomposition method must be one of {sorted(chain)}, got {cfg.method!r}")
+    # Merge coincident vertices: meshes written with per-face vertices (for flat colours)
+    # would otherwise be neither watertight nor connected.
+    mesh = mesh.copy()
+    mesh.merge_vertices()
     if _is_convex(mesh, cfg.convex_tolerance):
         return [mesh.convex_hull], "convex-input"
     if cfg.method == "hull" or not cfg.split_components:
@@ -274,7 +278,7 @@ class ColliderCache:
                 "volume_m3": float(volumes.sum()), "centroid": centroid.tolist(),
                 "seconds": seconds, "settings": self.config.fingerprint(),
             })
-            log.info("asset %r: %d convex parts by %s in %.2f s", asset_id, len(hulls), method, seconds)
+            log.debug("asset %r: %d convex parts by %s in %.2f s", asset_id, len(hulls), method, seconds)
             parts = ConvexParts(asset_id, obj_path, len(hulls), float(volumes.sum()), centroid, method,
                                 key, seconds=seconds, cached=False)
         self._memo[key] = parts

@@ -31,6 +31,13 @@ def _chair() -> trimesh.Trimesh:
     return trimesh.util.concatenate(parts)
 
 
+def _monitor() -> trimesh.Trimesh:
+    parts = [_box([0.22, 0.25, 0.02], [0, 0, 0.01]),  # foot
+             _box([0.04, 0.04, 0.14], [-0.02, 0, 0.09]),  # neck
+             _box([0.05, 0.55, 0.33], [-0.02, 0, 0.32])]  # screen, facing +x
+    return trimesh.util.concatenate(parts)
+
+
 def _table() -> trimesh.Trimesh:
     parts = [_box([1.2, 0.8, 0.04], [0, 0, 0.74])]
     parts += [_box([0.05, 0.05, 0.72], [sx * 0.55, sy * 0.35, 0.36]) for sx in (-1, 1) for sy in (-1, 1)]
@@ -43,7 +50,7 @@ BOX_ASSETS: dict[str, tuple[str, str, Callable[[], trimesh.Trimesh]]] = {
     "box_table": ("table", "table", _table),
     "box_cabinet": ("storage", "cabinet", lambda: _box([0.5, 0.8, 1.0], [0, 0, 0.5])),
     "box_door": ("door", "door", lambda: _box([0.05, 0.9, 2.0], [0, 0, 1.0])),
-    "box_monitor": ("monitor", "monitor", lambda: _box([0.15, 0.55, 0.35], [0, 0, 0.175])),
+    "box_monitor": ("monitor", "monitor", _monitor),
 }
 
 

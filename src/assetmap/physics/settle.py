@@ -179,7 +179,10 @@ def build_bodies(scene_map: SceneMap, mesh_for: MeshFor, config: SettleConfig,
             key=obj.object_id, parts=parts, T_world_object=obj.T_world_object.copy(), scale=obj.scale.copy(),
             mass_kg=mass, static=obj.category in config.static_categories,
             upright=config.upright and _is_upright(obj.T_world_object)))
-    # A cached decomposition reports 0 s; only new ones count (memo hits after the first).
+    n_new = sum(1 for b in {b.parts.key: b for b in bodies}.values() if not b.parts.cached)
+    if n_new:
+        log.info("decomposed %d new asset colliders in %.2f s (cached in %s)", n_new, decomposition_s,
+                 colliders.cache_dir)
     return bodies, decomposition_s
 
 
