@@ -640,7 +640,7 @@ def _place_table_cluster(layout: _Layout, center: np.ndarray, kind: str, n_chair
     if t_obj is None:
         return 0, 0
     chairs = 0
-    chair_family = {"high": ["barstool"], "coffee": ["lounge_chair", "sofa"], "side": ["lounge_chair", "lounge_chair", "sofa"],
+    chair_family = {"high": ["barstool"], "coffee": ["lounge_chair"], "side": ["lounge_chair", "lounge_chair", "sofa"],
                     "meeting": ["office_chair", "stacking_chair"], "round": ["stacking_chair", "office_chair", "stool"],
                     "square": ["stacking_chair", "stool"]}[kind]
     half = t_obj.box.size[:2] / 2
@@ -655,9 +655,14 @@ def _place_table_cluster(layout: _Layout, center: np.ndarray, kind: str, n_chair
             along = np.linspace(-half[0] * 0.55, half[0] * 0.55, per_side) if per_side > 1 else [0.0]
             slots += [(a, float(u)) for u in along]
     else:
+        if kind == "coffee":
+            # The couch faces a long side of the coffee table.
+            base = t_obj.box.yaw + (0.0 if half[0] < half[1] else math.pi / 2) + (math.pi if rng.random() < 0.5 else 0.0)
         slots = [(base + 2 * math.pi * k / n_chairs + math.radians(rng.normal(0, 6)), 0.0) for k in range(n_chairs)]
-    for a, u in slots:
-        if rng.random() < 0.2:
+    for k, (a, u) in enumerate(slots):
+        if kind == "coffee" and k <= 1:
+            pick = layout.assets.pick("sofa" if k == 0 else "lounge_chair")
+        elif rng.random() < 0.2:
             pick = layout.assets.pick(_choice(rng, chair_family))
         direction = np.array([math.cos(a), math.sin(a)])
         along = np.array([math.cos(t_obj.box.yaw), math.sin(t_obj.box.yaw)]) * u

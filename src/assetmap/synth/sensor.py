@@ -80,6 +80,10 @@ class SensorConfig:
     """Yaw drift per metre travelled, degrees (1 sigma)."""
     odom_yaw_frac: float = 0.01
     """Yaw drift as a fraction of the yaw turned (1 sigma)."""
+    odom_scale_sigma: float = 0.005
+    """Spread of the sequence's systematic distance scale error (drawn once per sequence)."""
+    odom_yaw_bias_deg_per_m: float = 0.15
+    """Spread of the sequence's systematic yaw bias per metre (drawn once per sequence)."""
 
     @classmethod
     def clean(cls) -> SensorConfig:
@@ -266,9 +270,10 @@ def odometry_poses(T_world_cam_gt: np.ndarray, config: SensorConfig, rng: np.ran
     """(N, 4, 4) odometry poses: the ground truth with planar drift accumulated step by step.
 
     Like a legged robot's odometry fused with an IMU, the drift is in x, y and yaw only
-    (gravity keeps roll, pitch and height right). Each step's error has a standard
-    deviation proportional to the distance travelled and the yaw turned in that step.
-    The first pose is exact.
+    (gravity keeps roll, pitch and height right). Each step's error has a random part with
+    a standard deviation proportional to the distance travelled and the yaw turned in that
+    step, and a systematic part (a distance scale error and a yaw bias per metre, drawn
+    once per sequence). The first pose is exact.
     """
     T_gt = np.asarray(T_world_cam_gt, dtype=np.float64)
     if T_gt.ndim != 3 or T_gt.shape[1:] != (4, 4):
@@ -281,13 +286,16 @@ def odometry_poses(T_world_cam_gt: np.ndarray, config: SensorConfig, rng: np.ran
     out = np.empty_like(T_gt)
     out[0] = T_gt[0]
     D = np.eye(4)
+    scale_err = rng.normal(0.0, config.odom_scale_sigma)
+    yaw_bias = np.radians(rng.normal(0.0, config.odom_yaw_bias_deg_per_m))
     for k in range(1, len(T_gt)):
         dist = float(np.linalg.norm(T_gt[k, :2, 3] - T_gt[k - 1, :2, 3]))
         dyaw = abs(float(wrap_angle(yaw_of(_heading(T_gt[k])) - yaw_of(_heading(T_gt[k - 1])))))
         sig_t = config.odom_trans_frac * dist
         sig_y = np.radians(config.odom_yaw_deg_per_m) * dist + config.odom_yaw_frac * dyaw
-        dxy = rng.normal(0.0, sig_t, size=2)
-        dpsi = rng.normal(0.0, sig_y)
+        step_xy = D[:2, :2] @ (T_gt[k, :2, 3] - T_gt[k - 1, :2, 3])
+        dxy = rng.normal(0.0, sig_t, size=2) + scale_err * step_xy
+        dpsi = rng.normal(0.0, sig_y) + yaw_bias * dist
         # The error enters at the current robot position: rotate about it, then shift.
         p = (D @ T_gt[k])[:3, 3]
         E = np.eye(4)
