@@ -9,20 +9,22 @@ from dataclasses import asdict, dataclass
 class RegistrationConfig:
     """Yaw-only registration of an asset to a slot: FPFH + FGR initialisation, then ICP.
 
-    The defaults follow the seed paper (FPFH, FGR with a correspondence distance of half a
-    voxel, 50 ICP iterations, 3 cm ICP distance, yaw-only, several yaw starts, reject
-    below fitness 0.10), with a coarser FPFH voxel for speed.
+    The defaults follow the seed paper where measured to help (yaw-only, point-to-point
+    ICP with a 3 cm distance, ~50 iterations, several yaw starts, reject below fitness
+    0.10); FPFH + FGR (half-voxel correspondence distance) is available as an extra start.
     """
 
     voxel_m: float = 0.02
     """Voxel size of the slot points and asset samples used for ICP and scoring, metres."""
     fpfh_voxel_m: float = 0.04
     """Voxel size for FPFH features and FGR, metres (the paper used 0.01; 0.04 is ~10x faster)."""
-    use_fgr: bool = True
-    """Add FPFH + fast global registration's yaw as one of the starts."""
+    use_fgr: bool = False
+    """Add FPFH + fast global registration's yaw as one more start. Off by default: on the
+    procedural library it cost ~100 ms per object and did not improve accuracy
+    (benchmarks/registration.py)."""
     fgr_max_correspondence: float = 0.5
     """FGR maximum correspondence distance, in FPFH voxels (the paper's 0.5)."""
-    n_yaw_starts: int = 6
+    n_yaw_starts: int = 8
     """Uniform yaw starts in addition to FGR's (the paper used 4)."""
     icp_iterations: int = 45
     """Total yaw-only point-to-point ICP iterations of a refined start."""
@@ -32,6 +34,8 @@ class RegistrationConfig:
     """Slot points used for the coarse iterations."""
     coarse_distances_m: tuple[float, ...] = (0.25, 0.12, 0.06)
     """Correspondence distances of the coarse iterations (evenly split), metres."""
+    coarse_reference_m: float = 1.0
+    """Assets with a wider footprint diagonal get coarse distances scaled by diagonal / this."""
     icp_distance_m: float = 0.03
     """Correspondence distance of the refining ICP iterations (the paper's 3 cm), metres."""
     reverse_weight: float = 0.5
@@ -55,7 +59,7 @@ class RegistrationConfig:
     """Cap on the surface samples drawn per asset (before voxel downsampling)."""
     max_reverse_points: int = 800
     """Asset samples (a fixed random subset) used for the asset -> slot pairs and coverage."""
-    max_slot_points: int = 600
+    max_slot_points: int = 400
     """Slot points kept (random subset after voxel downsampling) for the fine ICP and scoring."""
     coverage_exponent: float = 0.5
     """Score = fitness * (1 - (rmse / inlier_m) ** 2) * coverage ** this."""

@@ -88,6 +88,22 @@ class AssetModel:
         self.sub_points = self.points[self.sub]
         self.sub_normals = self.normals[self.sub]
 
+    def yaw_symmetry(self, tol_m: float = 0.01) -> int:
+        """Rotational symmetry order of the asset about its z axis: 1 (none), 2, 4, or 0
+        (continuous: also maps onto itself at 30 and 45 degrees). A rotation counts when the
+        rotated samples lie on average within ``tol_m`` of the surface."""
+
+        def maps_onto_itself(angle: float) -> bool:
+            c, s = np.cos(angle), np.sin(angle)
+            p = self.sub_points @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]).T
+            return float(self.tree.query(p)[0].mean()) < tol_m
+
+        if maps_onto_itself(np.pi / 6) and maps_onto_itself(np.pi / 4):
+            return 0
+        if maps_onto_itself(np.pi / 2):
+            return 4
+        return 2 if maps_onto_itself(np.pi) else 1
+
     def fpfh(self, voxel_m: float):
         """(open3d PointCloud, Feature) at ``voxel_m``, computed once per voxel size."""
         if voxel_m not in self._fpfh:

@@ -22,7 +22,7 @@ yaw; z is the floor height, optionally solved too) and an optional uniform scale
    facing them and not self-occluded, by ray casting the mesh) that has a slot point
    within ``inlier_m``. Fitness penalises an asset too small for the points, coverage
    one with parts that should have been seen and were not.
-5. Optional uniform **scale search**: every refined start is also refined at each scale.
+5. Optional uniform **scale search**: steps 1-4 are run at every scale, the best kept.
 """
 
 from __future__ import annotations
@@ -53,9 +53,12 @@ class SlotCloud:
     """A slot's points prepared once for registering many candidate assets.
 
     Attributes:
-        points: (N, 3) float64 world-frame points at the config's voxel size.
+        points: (N, 3) float64 world-frame points (a random subset of ``dense``, at most
+            ``max_slot_points``) for the fine ICP and fitness.
         coarse: (n, 3) float64 subset of ``points`` for the coarse ICP iterations.
-        tree: k-d tree over ``points``.
+        tree: k-d tree over ``dense``, all points at the config's voxel size (coverage and
+            asset -> slot pairs need the full density).
+        dense: (D, 3) float64 all points at the config's voxel size.
         floor_z: floor height under the slot, metres.
         cams: (V, 4, 4) camera-to-world poses used for visibility (may be empty).
     """
@@ -65,16 +68,17 @@ class SlotCloud:
     tree: cKDTree
     floor_z: float
     cams: np.ndarray
+    dense: np.ndarray
     _fpfh: dict = field(default_factory=dict, repr=False)
 
     @property
     def centroid(self) -> np.ndarray:
-        return self.points.mean(axis=0)
+        return self.dense.mean(axis=0)
 
     def fpfh(self, voxel_m: float):
         if voxel_m not in self._fpfh:
             eye = self.cams[:, :3, 3].mean(axis=0) if len(self.cams) else None
-            self._fpfh[voxel_m] = _fpfh(self.points, voxel_m, None, eye)
+            self._fpfh[voxel_m] = _fpfh(self.dense, voxel_m, None, eye)
         return self._fpfh[voxel_m]
 
 
@@ -101,6 +105,7 @@ def prepare_slot(points_world: np.ndarray, config: RegistrationConfig | None = N
     if len(down) < MIN_SLOT_POINTS:
         raise ValueError(f"{name}: too few points to register ({len(down)} after {config.voxel_m} m voxels, "
                          f"need {MIN_SLOT_POINTS})")
+    dense = down
     if len(down) > config.max_slot_points:
         down = down[np.sort(rng.choice(len(down), config.max_slot_points, replace=False))]
     n_coarse = min(len(down), config.coarse_points)
@@ -108,7 +113,7 @@ def prepare_slot(points_world: np.ndarray, config: RegistrationConfig | None = N
     cams = np.asarray([check_transform(v, f"{name}: view {i}") for i, v in enumerate(views)]).reshape(-1, 4, 4)
     if len(cams) > config.max_visibility_views:
         cams = cams[np.linspace(0, len(cams) - 1, config.max_visibility_views).round().astype(int)]
-    return SlotCloud(down, coarse, cKDTree(down), floor_z, cams)
+    return SlotCloud(down, coarse, cKDTree(dense), floor_z, cams, dense)
 
 
 def registration_score(reg: Registration, config: RegistrationConfig | None = None) -> float:
@@ -149,23 +154,13 @@ def register(slot_points_world: np.ndarray | SlotCloud, asset, config: Registrat
     model = _as_model(asset, config, rng, asset_id)
     aid = asset_id or model.asset_id
 
-    starts = _yaw_starts(slot, model, config)
-    coarse_iters = _schedule(config.coarse_distances_m, config.coarse_iterations)
-    coarse = []
-    for yaw, t in starts:
-        yaw, t = _icp(slot.coarse, model, yaw, t, 1.0, coarse_iters, config.fit_z, slot, config)
-        fit, rmse = _fit(slot.coarse, model, yaw, t, 1.0, config.inlier_m)
-        coarse.append((fit * (1 - (rmse / config.inlier_m) ** 2), yaw, t))
-    coarse.sort(key=lambda c: -c[0])
-    fine_iters = [config.icp_distance_m] * max(config.icp_iterations - config.coarse_iterations, 1)
-
-    # A scaled asset moves its faces away from the unscaled fit: re-converge from wider first.
-    scale_iters = [2 * config.icp_distance_m] * 5 + fine_iters
-    scales = [1.0] + [float(x) for x in config.scales if x != 1.0]
+    n_fine = max(config.icp_iterations - config.coarse_iterations, 1)
+    n_wide = min(5, n_fine // 3)  # a few at twice the ICP distance first: the coarse pass ends wider
+    fine_iters = [2 * config.icp_distance_m] * n_wide + [config.icp_distance_m] * (n_fine - n_wide)
     best: tuple[float, Registration] | None = None
-    for _, yaw0, t0 in coarse[: config.refine_top]:
-        for s in scales:
-            cand = _refine_and_score(slot, model, yaw0, t0, s, fine_iters if s == 1.0 else scale_iters, config, aid)
+    for scale in [1.0] + [float(x) for x in config.scales if x != 1.0]:
+        for yaw0, t0 in _coarse(slot, model, scale, config):
+            cand = _refine_and_score(slot, model, yaw0, t0, scale, fine_iters, config, aid)
             if best is None or cand[0] > best[0]:
                 best = cand
     assert best is not None
@@ -173,6 +168,31 @@ def register(slot_points_world: np.ndarray | SlotCloud, asset, config: Registrat
 
 
 # -- internals ----------------------------------------------------------------------------
+
+
+def _coarse(slot: SlotCloud, model: AssetModel, scale: float,
+            config: RegistrationConfig) -> list[tuple[float, np.ndarray]]:
+    """The ``refine_top`` best (yaw, translation) after the coarse pass over all starts.
+
+    Successive halving: every start runs the first third of the coarse schedule, the
+    better half the next third, and so on, so bad starts cost little. Large assets start
+    farther off (their partial view is far from their centre), so distances widen with
+    the footprint.
+    """
+    states = _yaw_starts(slot, model, scale, config)
+    extent = (model.points.max(axis=0) - model.points.min(axis=0)) * scale
+    widen = max(1.0, float(np.hypot(extent[0], extent[1])) / config.coarse_reference_m)
+    schedule = _schedule([d * widen for d in config.coarse_distances_m], config.coarse_iterations)
+    chunks = [list(c) for c in np.array_split(np.asarray(schedule), 3)] if schedule else [[]]
+    for i, chunk in enumerate(chunks):
+        ranked = []
+        for yaw, t in states:
+            yaw, t = _icp(slot.coarse, model, yaw, t, scale, chunk, config.fit_z, slot, config)
+            ranked.append((_quick_score(slot, model, yaw, t, scale, config), yaw, t))
+        ranked.sort(key=lambda c: -c[0])
+        keep = config.refine_top if i == len(chunks) - 1 else max(config.refine_top, (len(ranked) + 1) // 2)
+        states = [(y, t) for _, y, t in ranked[:keep]]
+    return states
 
 
 def _as_model(asset, config: RegistrationConfig, rng: np.random.Generator, asset_id: str | None) -> AssetModel:
@@ -210,55 +230,71 @@ def _icp(P: np.ndarray, model: AssetModel, yaw: float, t: np.ndarray, scale: flo
     Pairs are slot point -> nearest asset sample; when ``slot`` has cameras, also
     asset samples the cameras would see -> nearest slot point (weight
     ``reverse_weight``), which stops a partial view from sliding along a flat face.
+    The visible set is refreshed every third iteration (it changes slowly).
     """
     t = np.asarray(t, dtype=np.float64).copy()
     reverse = slot is not None and config is not None and config.reverse_weight > 0 and len(slot.cams) > 0
-    for d_max in distances:
+    vis_pts = None
+    for it, d_max in enumerate(distances):
         q = _to_asset(P, yaw, t, scale)
         dist, idx = model.tree.query(q, distance_upper_bound=d_max / scale)
-        ok = np.isfinite(dist)
-        if ok.sum() < 3:
+        ok = dist < np.inf
+        n_fwd = int(ok.sum())
+        if n_fwd < 3:
             break
         M = model.points[idx[ok]] * scale
         Pk = P[ok]
-        w = np.ones(len(M))
+        c, s = np.cos(yaw), np.sin(yaw)
         if reverse:
-            T = yaw_transform(yaw, t)
-            vis = _facing(slot, model, T, scale, config)
-            if vis.sum() > len(P):  # as many reverse pairs as forward ones at most
-                vis[np.flatnonzero(vis)[len(P):]] = False
-            if vis.any():
-                mw = (model.sub_points[vis] * scale) @ T[:3, :3].T + T[:3, 3]
-                dr, ir = slot.tree.query(mw, distance_upper_bound=d_max)
-                okr = np.isfinite(dr)
-                if okr.any():
-                    M = np.concatenate([M, model.sub_points[vis][okr] * scale])
-                    Pk = np.concatenate([Pk, slot.points[ir[okr]]])
-                    wr = config.reverse_weight * ok.sum() / max(okr.sum(), 1)
-                    w = np.concatenate([w, np.full(int(okr.sum()), wr)])
-        w = w / w.sum()
-        mc, pc = w @ M, w @ Pk
+            R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+            if vis_pts is None or it % 3 == 0:
+                vis = _facing(slot, model, R, t, scale, config)
+                vis_pts = model.sub_points[vis][: len(P)] * scale  # as many reverse pairs as forward ones at most
+            if len(vis_pts):
+                dr, ir = slot.tree.query(vis_pts @ R.T + t, distance_upper_bound=d_max)
+                okr = dr < np.inf
+                n_rev = int(okr.sum())
+                if n_rev:
+                    wr = config.reverse_weight * n_fwd / n_rev
+                    M = np.concatenate([M, vis_pts[okr]])
+                    Pk = np.concatenate([Pk, slot.dense[ir[okr]]])
+                    w = np.concatenate([np.ones(n_fwd), np.full(n_rev, wr)])
+                    w /= w.sum()
+                    mc, pc = w @ M, w @ Pk
+                    A, B = M[:, :2] - mc[:2], Pk[:, :2] - pc[:2]
+                    num = float(w @ (B[:, 1] * A[:, 0] - B[:, 0] * A[:, 1]))
+                    den = float(w @ (B[:, 0] * A[:, 0] + B[:, 1] * A[:, 1]))
+                    yaw, t, done = _update(yaw, t, num, den, mc, pc, fit_z)
+                    if done:
+                        break
+                    continue
+        mc, pc = M.mean(axis=0), Pk.mean(axis=0)
         A, B = M[:, :2] - mc[:2], Pk[:, :2] - pc[:2]
-        num = float(w @ (B[:, 1] * A[:, 0] - B[:, 0] * A[:, 1]))
-        den = float(w @ (B[:, 0] * A[:, 0] + B[:, 1] * A[:, 1]))
-        new_yaw = float(np.arctan2(num, den))
-        c, s = np.cos(new_yaw), np.sin(new_yaw)
-        new_t = t.copy()
-        new_t[0] = pc[0] - (c * mc[0] - s * mc[1])
-        new_t[1] = pc[1] - (s * mc[0] + c * mc[1])
-        if fit_z:
-            new_t[2] = pc[2] - mc[2]
-        converged = abs(np.angle(np.exp(1j * (new_yaw - yaw)))) < 1e-4 and np.linalg.norm(new_t - t) < 1e-4
-        yaw, t = new_yaw, new_t
-        if converged:
+        num = float(np.sum(B[:, 1] * A[:, 0] - B[:, 0] * A[:, 1]))
+        den = float(np.sum(B[:, 0] * A[:, 0] + B[:, 1] * A[:, 1]))
+        yaw, t, done = _update(yaw, t, num, den, mc, pc, fit_z)
+        if done:
             break
     return yaw, t
 
 
-def _facing(slot: SlotCloud, model: AssetModel, T_world_asset: np.ndarray, scale: float,
+def _update(yaw: float, t: np.ndarray, num: float, den: float, mc: np.ndarray, pc: np.ndarray,
+            fit_z: bool) -> tuple[float, np.ndarray, bool]:
+    """Closed-form yaw and translation from the weighted cross terms; and whether it converged."""
+    new_yaw = float(np.arctan2(num, den))
+    c, s = np.cos(new_yaw), np.sin(new_yaw)
+    new_t = t.copy()
+    new_t[0] = pc[0] - (c * mc[0] - s * mc[1])
+    new_t[1] = pc[1] - (s * mc[0] + c * mc[1])
+    if fit_z:
+        new_t[2] = pc[2] - mc[2]
+    dyaw = abs((new_yaw - yaw + np.pi) % (2 * np.pi) - np.pi)
+    return new_yaw, new_t, bool(dyaw < 2e-4 and np.linalg.norm(new_t - t) < 2e-4)
+
+
+def _facing(slot: SlotCloud, model: AssetModel, R: np.ndarray, t: np.ndarray, scale: float,
             config: RegistrationConfig) -> np.ndarray:
     """(S,) bool over ``model.sub``: asset samples inside a slot camera's field of view and facing it (no occlusion test)."""
-    R, t = T_world_asset[:3, :3], T_world_asset[:3, 3]
     pw = (model.sub_points * scale) @ R.T + t
     has_normals = bool(np.any(model.normals))
     nw = model.sub_normals @ R.T
@@ -285,6 +321,22 @@ def _fit(P: np.ndarray, model: AssetModel, yaw: float, t: np.ndarray, scale: flo
     return float(ok.mean()), float(np.sqrt(np.mean((dist[ok] * scale) ** 2)))
 
 
+def _quick_score(slot: SlotCloud, model: AssetModel, yaw: float, t: np.ndarray, scale: float,
+                 config: RegistrationConfig) -> float:
+    """The registration score on the coarse subsample, with coverage from facing samples only (no ray casting)."""
+    fit, rmse = _fit(slot.coarse, model, yaw, t, scale, config.inlier_m)
+    quality = fit * (1 - (rmse / config.inlier_m) ** 2)
+    if len(slot.cams) == 0:
+        return quality
+    c, s = np.cos(yaw), np.sin(yaw)
+    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    vis = _facing(slot, model, R, t, scale, config)
+    if not vis.any():
+        return 0.0
+    dist, _ = slot.tree.query((model.sub_points[vis] * scale) @ R.T + t, distance_upper_bound=config.inlier_m)
+    return quality * float((dist < np.inf).mean()) ** config.coverage_exponent
+
+
 def _refine_and_score(slot: SlotCloud, model: AssetModel, yaw: float, t: np.ndarray, scale: float,
                       iters: list[float], config: RegistrationConfig, aid: str) -> tuple[float, Registration]:
     yaw, t = _icp(slot.points, model, yaw, t, scale, iters, config.fit_z, slot, config)
@@ -300,13 +352,13 @@ def _visible(slot: SlotCloud, model: AssetModel, T_world_asset: np.ndarray, scal
     """(S,) bool over ``model.sub``: asset samples a slot camera would have seen (FOV, facing, not self-occluded)."""
     if len(slot.cams) == 0:
         return np.ones(len(model.sub_points), bool)
-    if model.scene is None:
-        return _facing(slot, model, T_world_asset, scale, config)
     R, t = T_world_asset[:3, :3], T_world_asset[:3, 3]
+    if model.scene is None:
+        return _facing(slot, model, R, t, scale, config)
     vis = np.zeros(len(model.sub_points), bool)
     for T_wc in slot.cams:
-        one = SlotCloud(slot.points, slot.coarse, slot.tree, slot.floor_z, T_wc[None])
-        ok = _facing(one, model, T_world_asset, scale, config) & ~vis
+        one = SlotCloud(slot.points, slot.coarse, slot.tree, slot.floor_z, T_wc[None], slot.dense)
+        ok = _facing(one, model, R, t, scale, config) & ~vis
         if not ok.any():
             continue
         # Ray from the camera to each candidate sample, in the (unscaled) asset frame.
@@ -329,36 +381,49 @@ def _coverage(slot: SlotCloud, model: AssetModel, T_world_asset: np.ndarray, sca
     return float(np.isfinite(dist).mean())
 
 
-def _yaw_starts(slot: SlotCloud, model: AssetModel, config: RegistrationConfig) -> list[tuple[float, np.ndarray]]:
+def _yaw_starts(slot: SlotCloud, model: AssetModel, scale: float,
+                config: RegistrationConfig) -> list[tuple[float, np.ndarray]]:
     """(yaw, translation) starts: FGR's projected to yaw-only, then uniform yaws."""
     starts = []
     pc = slot.centroid
     if config.use_fgr:
-        fgr = _fgr_start(slot, model, config)
+        fgr = _fgr_start(slot, model, scale, config)
         if fgr is not None:
             starts.append(fgr)
     dirs = np.zeros((0, 2))
     if len(slot.cams):
         d = slot.cams[:, :2, 3] - pc[:2]
         dirs = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)
-    has_normals = bool(np.any(model.normals))
+    u = v = None
+    if len(dirs):
+        u = dirs.mean(axis=0)
+        if np.linalg.norm(u) > 1e-6:
+            u /= np.linalg.norm(u)
+            v = np.array([-u[1], u[0]])
+            su, sv = slot.dense[:, :2] @ u, slot.dense[:, :2] @ v
+            front_s = float(np.percentile(su, 98))
+            lateral_s = 0.5 * float(np.percentile(sv, 2) + np.percentile(sv, 98))
+        else:
+            u = None
     for k in range(config.n_yaw_starts):
         yaw = 2 * np.pi * k / config.n_yaw_starts
         c, s = np.cos(yaw), np.sin(yaw)
         R2 = np.array([[c, -s], [s, c]])
-        sel = np.ones(len(model.sub_points), bool)
-        if len(dirs) and has_normals:
-            n_world = model.sub_normals[:, :2] @ R2.T
-            facing = (n_world @ dirs.T > 0.2).any(axis=1)
-            if facing.sum() >= 10:
-                sel = facing
-        mc = model.sub_points[sel, :2].mean(axis=0)
-        t = np.array([*(pc[:2] - R2 @ mc), slot.floor_z])
-        starts.append((yaw, t))
+        if u is not None:
+            # Align the asset's front-most extent toward the cameras and its lateral centre
+            # with the slot's: a partial view shows its near face and full width reliably.
+            m2 = (model.sub_points[:, :2] * scale) @ R2.T
+            mu, mv = m2 @ u, m2 @ v
+            front_m = float(np.percentile(mu, 98))
+            lateral_m = 0.5 * float(np.percentile(mv, 2) + np.percentile(mv, 98))
+            txy = u * (front_s - front_m) + v * (lateral_s - lateral_m)
+        else:
+            txy = pc[:2] - R2 @ model.sub_points[:, :2].mean(axis=0) * scale
+        starts.append((yaw, np.array([txy[0], txy[1], slot.floor_z])))
     return starts
 
 
-def _fgr_start(slot: SlotCloud, model: AssetModel, config: RegistrationConfig) -> tuple[float, np.ndarray] | None:
+def _fgr_start(slot: SlotCloud, model: AssetModel, scale: float, config: RegistrationConfig) -> tuple[float, np.ndarray] | None:
     import open3d as o3d
 
     reg = o3d.pipelines.registration
@@ -374,6 +439,7 @@ def _fgr_start(slot: SlotCloud, model: AssetModel, config: RegistrationConfig) -
     yaw = float(np.arctan2(T[1, 0], T[0, 0]))
     mc = model.points.mean(axis=0)
     anchor = T[:3, :3] @ mc + T[:3, 3]  # keep where FGR put the model's centroid
+    mc = mc * scale
     c, s = np.cos(yaw), np.sin(yaw)
     t = np.array([anchor[0] - (c * mc[0] - s * mc[1]), anchor[1] - (s * mc[0] + c * mc[1]), slot.floor_z])
     return yaw, t

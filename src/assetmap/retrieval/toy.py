@@ -170,13 +170,13 @@ class ToyLibrary:
 
 def observe(mesh, T_world_asset: np.ndarray, rng: np.random.Generator, n_views: int = 1,
             azimuth_rad: float | None = None, spread_rad: float = 0.6, distance_m: tuple = (1.6, 2.6),
-            height_m: tuple = (0.3, 0.45), noise_m: float = 0.004, voxel_m: float = 0.015,
+            height_m: tuple = (0.3, 0.45), noise_m: float = 0.0025, voxel_m: float = 0.015,
             width: int = 320, height: int = 240):
     """Simulate a robot observing an asset placed at ``T_world_asset``.
 
     Cameras at knee height (``height_m``), ``distance_m`` from the asset, pitched up a
     little, around ``azimuth_rad`` (asset frame; random when None) within
-    ``spread_rad``. Depth noise grows with range squared (``noise_m`` at 1 m).
+    ``spread_rad``. Depth noise grows with range squared (``noise_m`` at 1 m: 1 cm at 2 m).
 
     Returns:
         points_world (N, 3) float32 voxel-downsampled, colors (N, 3) uint8 and the
