@@ -98,7 +98,18 @@ def test_explain_table_with_tucked_chair_returns_two(tmp_path):
     assert len(regs) == 2
     assert {r.asset_id for r in regs} == {"table_a", "chair_a"}
     chair = next(r for r in regs if r.asset_id == "chair_a")
+    table = next(r for r in regs if r.asset_id == "table_a")
     assert np.linalg.norm(chair.T_world_asset[:2, 3] - T_chair[:2, 3]) < 0.05
+    assert np.linalg.norm(table.T_world_asset[:2, 3] - T_table[:2, 3]) < 0.05
+
+
+@pytest.mark.parametrize(("family", "params", "order"), [
+    ("chair", {}, 1), ("table", {"w": 1.4, "d": 0.8}, 2), ("table", {"w": 0.8, "d": 0.8}, 4),
+    ("round_table", {}, 0),
+])
+def test_yaw_symmetry_order(family, params, order):
+    model = AssetModel.from_mesh(toy_mesh(family, params), RegistrationConfig())
+    assert model.yaw_symmetry() == order
 
 
 def test_bad_input_gives_clear_errors(tmp_path):
