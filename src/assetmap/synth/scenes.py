@@ -332,6 +332,7 @@ class _Layout:
         self.keepouts: list[Polygon] = []
         self.openings: list[tuple[_Edge, float, float, str, PlacedObject | None]] = []  # edge, s0, s1, kind
         self.windows: list[tuple[_Edge, float, float, float, float]] = []  # edge, s0, s1, z0, z1
+        self.door_heights: dict[int, float] = {}  # object id -> height of its wall opening
         coords = np.asarray(self.floorplan.exterior.coords)[:-1]
         self.edges = [_Edge(coords[i], coords[(i + 1) % len(coords)]) for i in range(len(coords))]
 
@@ -416,11 +417,8 @@ class _Layout:
         self.objects.append(obj)
         self.keepouts.append(front)
         self.openings.append((edge, s0, s1, "door", obj))
-        obj.params = dict(obj.params)
-        self._door_heights[id(obj)] = height
+        self.door_heights[obj.id] = height
         return obj
-
-    _door_heights: dict[int, float]
 
     def add_window(self, edge: _Edge, s0: float, s1: float, z0: float = 0.85, z1: float = 2.2) -> bool:
         if not self.edge_free(edge, s0, s1, margin=0.3):
@@ -509,7 +507,7 @@ def _build_structure(layout: _Layout, config: SceneConfig, rng: np.random.Genera
                 walls.append(_slab(edge.point(s), edge.point(a), n, t, 0, H, tint))
             pa, pb = edge.point(a), edge.point(b)
             if kind == "door":
-                dh = layout._door_heights[id(obj)]
+                dh = layout.door_heights[obj.id]
                 walls.append(_slab(pa, pb, n, t, dh, H, tint))
                 backs.append(_room_behind(edge, (a + b) / 2, b - a, t, dh, rng))
             else:
@@ -748,9 +746,7 @@ def _add_doors(layout: _Layout, n: int, edges: list[_Edge], booth_prob: float = 
 
 
 def _new_layout(floorplan: Polygon, config: SceneConfig, rng: np.random.Generator) -> _Layout:
-    layout = _Layout(floorplan, config, _AssetSource(config, rng), rng)
-    layout._door_heights = {}
-    return layout
+    return _Layout(floorplan, config, _AssetSource(config, rng), rng)
 
 
 def small_office(seed: int, config: SceneConfig | None = None) -> Scene:
