@@ -57,16 +57,20 @@ def test_register_recovers_a_known_pose(family, params, order, yaw):
 
 
 def test_scale_search_finds_a_larger_variant():
-    rng = np.random.default_rng(2)
     mesh = toy_mesh("cabinet", {"w": 0.8, "d": 0.45, "h": 1.0})
     big = mesh.copy().apply_scale(1.2)
     T = yaw_transform(0.5, [0.5, 0.5, 0.0])
-    points, _, views = observe(big, T, rng, n_views=2, noise_m=0.0)
     cfg = RegistrationConfig(scales=(0.9, 1.1, 1.2))
-    reg = register(points, mesh, cfg, rng, views=views)
-    plain = register(points, mesh, RegistrationConfig(), rng, views=views)
-    assert reg.scale[0] == pytest.approx(1.2)
-    assert reg.fitness > 0.95 and reg.fitness >= plain.fitness
+    found = []
+    for seed in range(3):
+        rng = np.random.default_rng(seed)
+        points, _, views = observe(big, T, rng, n_views=3, spread_rad=1.2, noise_m=0.0)
+        reg = register(points, mesh, cfg, rng, views=views)
+        plain = register(points, mesh, RegistrationConfig(), rng, views=views)
+        found.append(reg.scale[0])
+        assert reg.fitness > 0.95 and registration_score(reg, cfg) > registration_score(plain, cfg)
+        assert np.linalg.norm(reg.T_world_asset[:2, 3] - T[:2, 3]) < 0.03
+    np.testing.assert_allclose(found, 1.2)
 
 
 def test_rank_candidates_prefers_the_asset_that_explains_the_points(tmp_path):

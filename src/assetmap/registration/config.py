@@ -40,6 +40,8 @@ class RegistrationConfig:
     """Correspondence distance of the refining ICP iterations (the paper's 3 cm), metres."""
     reverse_weight: float = 0.5
     """Weight of the asset -> slot pairs (visible asset samples to their nearest slot point)."""
+    exact_iterations: int = 8
+    """Last ICP iterations that use the exact k-d tree (earlier ones: the asset's lookup table)."""
     refine_top: int = 2
     """Starts refined with the full ICP after the coarse pass."""
     inlier_m: float = 0.03

@@ -42,6 +42,7 @@ class AssetModel:
     sub: np.ndarray
     scene: object | None = None
     _fpfh: dict = field(default_factory=dict, repr=False)
+    _grid: tuple | None = field(default=None, repr=False)
 
     @classmethod
     def from_mesh(cls, mesh, config: RegistrationConfig, asset_id: str = "asset",
@@ -88,6 +89,33 @@ class AssetModel:
         self.sub_points = self.points[self.sub]
         self.sub_normals = self.normals[self.sub]
 
+    def nearest(self, q: np.ndarray, d_max: float) -> tuple[np.ndarray, np.ndarray]:
+        """Approximate nearest samples of (N, 3) asset-frame points: (distances, indices).
+
+        Distances beyond ``d_max`` are inf. Within ``GRID_MARGIN_M`` of the asset a lookup
+        table (a sample of the nearest occupied 1.5 cm cell, built once by a distance
+        transform) replaces the k-d tree: the sample returned may be up to about a cell
+        farther than the true nearest, which ICP iterations tolerate; use ``tree`` for
+        exact distances.
+        """
+        if d_max > GRID_MARGIN_M:
+            return self.tree.query(q, distance_upper_bound=d_max)
+        if self._grid is None:
+            self._grid = _nearest_grid(self.points)
+        origin, shape, table = self._grid
+        cell = np.floor((q - origin) / GRID_CELL_M).astype(np.int64)
+        inside = np.all((cell >= 0) & (cell < shape), axis=1)
+        dist = np.full(len(q), np.inf)
+        idx = np.full(len(q), len(self.points), dtype=np.int64)
+        c = cell[inside]
+        j = table[(c[:, 0] * shape[1] + c[:, 1]) * shape[2] + c[:, 2]].astype(np.int64)
+        d = np.linalg.norm(q[inside] - self.points[j], axis=1)
+        near = d <= d_max
+        rows = np.flatnonzero(inside)[near]
+        dist[rows] = d[near]
+        idx[rows] = j[near]
+        return dist, idx
+
     def yaw_symmetry(self, tol_m: float = 0.01) -> int:
         """Rotational symmetry order of the asset about its z axis: 1 (none), 2, 4, or 0
         (continuous: also maps onto itself at 30 and 45 degrees). A rotation counts when the
@@ -109,6 +137,31 @@ class AssetModel:
         if voxel_m not in self._fpfh:
             self._fpfh[voxel_m] = _fpfh(self.points, voxel_m, self.normals if np.any(self.normals) else None)
         return self._fpfh[voxel_m]
+
+
+GRID_CELL_M = 0.015
+"""Cell size of the nearest-sample lookup table, metres."""
+GRID_MARGIN_M = 0.07
+"""The lookup table covers the asset's bounds plus this margin (queries up to this distance)."""
+
+
+def _nearest_grid(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(origin, shape, flat table of a nearest sample index per cell), by a Euclidean
+    distance transform of the cells that hold samples (fast to build; the sample is the
+    one of the nearest occupied cell)."""
+    from scipy.ndimage import distance_transform_edt
+
+    origin = points.min(axis=0) - GRID_MARGIN_M
+    shape = np.ceil((points.max(axis=0) + GRID_MARGIN_M - origin) / GRID_CELL_M).astype(np.int64)
+    cells = np.clip(np.floor((points - origin) / GRID_CELL_M).astype(np.int64), 0, shape - 1)
+    occupied = np.zeros(shape, bool)
+    occupied[cells[:, 0], cells[:, 1], cells[:, 2]] = True
+    sample_of_cell = np.zeros(shape, np.int32)
+    sample_of_cell[cells[:, 0], cells[:, 1], cells[:, 2]] = np.arange(len(points), dtype=np.int32)
+    inds = distance_transform_edt(~occupied, return_distances=False, return_indices=True)
+    table = sample_of_cell[inds[0], inds[1], inds[2]].reshape(-1)
+    dtype = np.uint16 if len(points) < 2**16 else np.int32
+    return origin, shape, table.astype(dtype)
 
 
 def _fpfh(points: np.ndarray, voxel_m: float, normals: np.ndarray | None = None,

@@ -159,10 +159,16 @@ def register(slot_points_world: np.ndarray | SlotCloud, asset, config: Registrat
     fine_iters = [2 * config.icp_distance_m] * n_wide + [config.icp_distance_m] * (n_fine - n_wide)
     best: tuple[float, Registration] | None = None
     for scale in [1.0] + [float(x) for x in config.scales if x != 1.0]:
+        # The refined starts run the first third of the fine ICP; only the best finishes.
+        head, tail = fine_iters[: len(fine_iters) // 3], fine_iters[len(fine_iters) // 3:]
+        states = []
         for yaw0, t0 in _coarse(slot, model, scale, config):
-            cand = _refine_and_score(slot, model, yaw0, t0, scale, fine_iters, config, aid)
-            if best is None or cand[0] > best[0]:
-                best = cand
+            yaw0, t0 = _icp(slot.points, model, yaw0, t0, scale, head, config.fit_z, slot, config)
+            states.append((_quick_score(slot, model, yaw0, t0, scale, config, slot.points), yaw0, t0))
+        _, yaw0, t0 = max(states, key=lambda x: x[0])
+        cand = _refine_and_score(slot, model, yaw0, t0, scale, tail, config, aid)
+        if best is None or cand[0] > best[0]:
+            best = cand
     assert best is not None
     return best[1]
 
@@ -224,20 +230,25 @@ def _to_asset(P: np.ndarray, yaw: float, t: np.ndarray, scale: float) -> np.ndar
 
 def _icp(P: np.ndarray, model: AssetModel, yaw: float, t: np.ndarray, scale: float,
          distances: Sequence[float], fit_z: bool, slot: SlotCloud | None = None,
-         config: RegistrationConfig | None = None) -> tuple[float, np.ndarray]:
+         config: RegistrationConfig | None = None, exact_last: int = 0) -> tuple[float, np.ndarray]:
     """Yaw-only point-to-point ICP (closed-form weighted 2D Procrustes per iteration).
 
     Pairs are slot point -> nearest asset sample; when ``slot`` has cameras, also
     asset samples the cameras would see -> nearest slot point (weight
     ``reverse_weight``), which stops a partial view from sliding along a flat face.
-    The visible set is refreshed every third iteration (it changes slowly).
+    The visible set is refreshed every third iteration (it changes slowly). Nearest
+    samples come from the model's lookup table, except in the last ``exact_last``
+    iterations (exact k-d tree).
     """
     t = np.asarray(t, dtype=np.float64).copy()
     reverse = slot is not None and config is not None and config.reverse_weight > 0 and len(slot.cams) > 0
     vis_pts = None
     for it, d_max in enumerate(distances):
         q = _to_asset(P, yaw, t, scale)
-        dist, idx = model.tree.query(q, distance_upper_bound=d_max / scale)
+        if it >= len(distances) - exact_last:
+            dist, idx = model.tree.query(q, distance_upper_bound=d_max / scale)
+        else:
+            dist, idx = model.nearest(q, d_max / scale)
         ok = dist < np.inf
         n_fwd = int(ok.sum())
         if n_fwd < 3:
@@ -249,7 +260,8 @@ def _icp(P: np.ndarray, model: AssetModel, yaw: float, t: np.ndarray, scale: flo
             R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
             if vis_pts is None or it % 3 == 0:
                 vis = _facing(slot, model, R, t, scale, config)
-                vis_pts = model.sub_points[vis][: len(P)] * scale  # as many reverse pairs as forward ones at most
+                # At most half as many reverse pairs as forward ones (their query is the costly one).
+                vis_pts = model.sub_points[vis][: max(len(P) // 2, 20)] * scale
             if len(vis_pts):
                 dr, ir = slot.tree.query(vis_pts @ R.T + t, distance_upper_bound=d_max)
                 okr = dr < np.inf
@@ -312,9 +324,14 @@ def _facing(slot: SlotCloud, model: AssetModel, R: np.ndarray, t: np.ndarray, sc
 
 
 def _fit(P: np.ndarray, model: AssetModel, yaw: float, t: np.ndarray, scale: float,
-         inlier_m: float) -> tuple[float, float]:
-    """(fitness, inlier rmse) of slot points against the posed asset surface."""
-    dist, _ = model.tree.query(_to_asset(P, yaw, t, scale), distance_upper_bound=inlier_m / scale)
+         inlier_m: float, exact: bool = True) -> tuple[float, float]:
+    """(fitness, inlier rmse) of slot points against the posed asset surface (``exact``:
+    k-d tree, else the model's approximate lookup table)."""
+    q = _to_asset(P, yaw, t, scale)
+    if exact:
+        dist, _ = model.tree.query(q, distance_upper_bound=inlier_m / scale)
+    else:
+        dist, _ = model.nearest(q, inlier_m / scale)
     ok = np.isfinite(dist)
     if not ok.any():
         return 0.0, inlier_m
@@ -322,9 +339,10 @@ def _fit(P: np.ndarray, model: AssetModel, yaw: float, t: np.ndarray, scale: flo
 
 
 def _quick_score(slot: SlotCloud, model: AssetModel, yaw: float, t: np.ndarray, scale: float,
-                 config: RegistrationConfig) -> float:
-    """The registration score on the coarse subsample, with coverage from facing samples only (no ray casting)."""
-    fit, rmse = _fit(slot.coarse, model, yaw, t, scale, config.inlier_m)
+                 config: RegistrationConfig, points: np.ndarray | None = None) -> float:
+    """The registration score on ``points`` (default: the coarse subsample), with coverage
+    from facing samples only (no ray casting)."""
+    fit, rmse = _fit(slot.coarse if points is None else points, model, yaw, t, scale, config.inlier_m, exact=False)
     quality = fit * (1 - (rmse / config.inlier_m) ** 2)
     if len(slot.cams) == 0:
         return quality
@@ -339,7 +357,7 @@ def _quick_score(slot: SlotCloud, model: AssetModel, yaw: float, t: np.ndarray, 
 
 def _refine_and_score(slot: SlotCloud, model: AssetModel, yaw: float, t: np.ndarray, scale: float,
                       iters: list[float], config: RegistrationConfig, aid: str) -> tuple[float, Registration]:
-    yaw, t = _icp(slot.points, model, yaw, t, scale, iters, config.fit_z, slot, config)
+    yaw, t = _icp(slot.points, model, yaw, t, scale, iters, config.fit_z, slot, config, config.exact_iterations)
     fit, rmse = _fit(slot.points, model, yaw, t, scale, config.inlier_m)
     T = yaw_transform(yaw, t)
     coverage = _coverage(slot, model, T, scale, config)
