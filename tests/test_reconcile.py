@@ -70,10 +70,10 @@ def test_scores_prefer_a_well_placed_asset():
     hull_pts = np.array([[x, y, z] for x in (-0.25, 0.25) for y in (-0.25, 0.25) for z in (0, 0.5)])
     hull = ConvexHull(hull_pts)
     cfg = ScoreConfig(voxel_m=0.05, variant="code")
-    good = explanation_scores(pts, None, hull.equations, hull.volume, yaw_transform(0, [0, 0, 0]), cfg)
-    shifted = explanation_scores(pts, None, hull.equations, hull.volume, yaw_transform(0, [-0.3, 0, 0]), cfg)
+    good = explanation_scores(pts, hull.equations, hull.volume, yaw_transform(0, [0, 0, 0]), cfg)
+    shifted = explanation_scores(pts, hull.equations, hull.volume, yaw_transform(0, [-0.3, 0, 0]), cfg)
     assert good.n_points == pytest.approx(3000, abs=30)
     assert shifted.n_points < good.n_points / 2
     assert good.combined > 2 * shifted.combined
-    paper = explanation_scores(pts, None, hull.equations, hull.volume, np.eye(4), ScoreConfig(variant="paper"))
+    paper = explanation_scores(pts, hull.equations, hull.volume, np.eye(4), ScoreConfig(variant="paper"))
     assert 0 < paper.density < 1 and paper.distribution <= 1

@@ -18,6 +18,7 @@ import tyro
 
 # Order = order in `assetmap --help`.
 GROUP_MODULES = [
+    "assetmap.commands.pipeline",
     "assetmap.commands.info",
     "assetmap.commands.eval",
     "assetmap.commands.convert",

@@ -128,7 +128,7 @@ class GeometricSegmenter:
         pts = g.points_world[g.valid]
         nrm = g.normals_world[g.valid]
         self.structure.update_floor(pts, nrm, camera_z=float(frame.T_world_cam[2, 3]))
-        self.frame_walls = self.structure.update_walls(pts, nrm, frame.T_world_cam[:3, 3])
+        self.frame_walls = self.structure.update_walls(pts, nrm, frame.T_world_cam[:3, 3], seed=frame.index)
         object_px = g.valid.copy()
         object_px[g.valid] = ~self.structure.structure_mask(pts, self.frame_walls)
         object_px &= ~_depth_edges(frame.depth_m[:: cfg.stride, :: cfg.stride], cfg.edge_abs_m, cfg.edge_rel)

@@ -46,6 +46,49 @@ class StructureConfig:
     """Voxel size of the points the wall RANSAC sees."""
 
 
+def _vertical_plane_ransac(
+    points: np.ndarray, distance_m: float, rng: np.random.Generator, iterations: int = 256,
+    min_inliers: int = 30,
+) -> tuple[np.ndarray, float, np.ndarray] | None:
+    """Best vertical plane through (N, 3) points: two-point RANSAC (a vertical plane is
+    fixed by two points), then a least-squares refit of the inliers' 2D line.
+
+    Returns the unit horizontal normal, the offset (``normal . p = offset``) and the
+    inlier mask, or None when no plane has ``min_inliers`` inliers. Deterministic
+    given ``rng``.
+    """
+    xy = points[:, :2].astype(np.float64)
+    n = len(xy)
+    i, j = rng.integers(0, n, size=(2, iterations))
+    d = xy[j] - xy[i]
+    length = np.linalg.norm(d, axis=1)
+    ok = length > 0.2  # far-apart pairs define the plane well
+    if not ok.any():
+        return None
+    normals = np.stack([-d[ok, 1], d[ok, 0]], axis=1) / length[ok, None]
+    offsets = np.einsum("ij,ij->i", normals, xy[i[ok]])
+    counts = (np.abs(xy @ normals.T - offsets) < distance_m).sum(0)
+    best = int(np.argmax(counts))
+    if counts[best] < min_inliers:
+        return None
+    normal2, off2 = normals[best], offsets[best]
+    # Refit twice on the tighter inliers (the principal direction of their footprint),
+    # so the plane settles on the dominant surface rather than between a wall and a
+    # door leaf recessed a few centimetres behind it.
+    for _ in range(2):
+        close = np.abs(xy @ normal2 - off2) < distance_m / 2
+        if np.count_nonzero(close) < min_inliers:
+            break
+        c = xy[close].mean(0)
+        _, _, vt = np.linalg.svd(xy[close] - c, full_matrices=False)
+        normal2 = vt[1]
+        off2 = float(normal2 @ c)
+    inliers = np.abs(xy @ normal2 - off2) < distance_m
+    c = xy[inliers].mean(0) if inliers.any() else xy.mean(0)
+    normal = np.array([normal2[0], normal2[1], 0.0])
+    return normal, float(normal2 @ c), inliers
+
+
 @dataclass
 class WallPlane:
     """A vertical plane ``normal . p = offset`` with its seen horizontal and vertical extent."""
@@ -106,15 +149,14 @@ class StructureModel:
         self.floor_z = float(np.median(self._floor_samples))
 
     def update_walls(self, points_world: np.ndarray, normals_world: np.ndarray,
-                     camera_world: np.ndarray | None = None) -> list[WallPlane]:
+                     camera_world: np.ndarray | None = None, seed: int = 0) -> list[WallPlane]:
         """Find wide vertical planes among vertical-normal points and merge them into the model.
 
         Returns this frame's wall planes as fitted in this frame: with odometry drift a
         wall seen now sits a little off its world-model estimate, so the frame's own
-        fit removes it more cleanly.
+        fit removes it more cleanly. ``seed`` seeds the RANSAC (give the frame
+        index: a resumed run then finds the same planes as an uninterrupted one).
         """
-        import open3d as o3d
-
         from assetmap.geometry.voxels import voxel_downsample
 
         floor = self.floor_z if self.floor_z is not None else float(np.min(points_world[:, 2], initial=0.0))
@@ -126,25 +168,16 @@ class StructureModel:
         frame_walls: list[WallPlane] = []
         if len(pts) < 50:
             return frame_walls
+        rng = np.random.default_rng(int(seed))
         for _ in range(self.config.ransac_planes):
             if len(pts) < 50:
                 break
-            pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts.astype(np.float64)))
-            (a, b, c, d), inliers = pcd.segment_plane(
-                distance_threshold=self.config.wall_distance_m, ransac_n=3, num_iterations=200,
-                probability=0.9999,
-            )
-            inliers = np.asarray(inliers)
-            if len(inliers) < 30:
+            fit = _vertical_plane_ransac(pts, self.config.wall_distance_m, rng)
+            if fit is None:
                 break
-            normal = np.array([a, b, c])
-            norm_xy = np.linalg.norm(normal[:2])
+            normal, offset, inliers = fit
             plane_pts = pts[inliers]
-            pts = np.delete(pts, inliers, axis=0)
-            if norm_xy < 0.98 * np.linalg.norm(normal):
-                continue  # not vertical
-            normal = np.array([a, b, 0.0]) / norm_xy
-            offset = float(-d / norm_xy)
+            pts = pts[~inliers]
             wall = self._add_wall_candidate(normal, offset, plane_pts, floor)
             if wall is not None:
                 frame_walls.append(wall)

@@ -63,24 +63,25 @@ def points_in_hull(points_world: np.ndarray, hull_equations: np.ndarray, T_world
 
 def explanation_scores(
     points_world: np.ndarray,
-    counts: np.ndarray | None,
     hull_equations: np.ndarray,
     hull_volume_m3: float,
     T_world_object: np.ndarray,
     config: ScoreConfig,
 ) -> ExplanationScores:
     """Score a placed asset (hull in its own frame, pose ``T_world_object``) against
-    scene points ((N, 3) world, with optional per-point observation counts)."""
+    (N, 3) world scene points (voxel-downsampled, as slots keep them)."""
     if len(points_world) == 0 or hull_volume_m3 <= 0:
         return ExplanationScores(0, 0.0, 0.0, 0.0)
     inside = points_in_hull(points_world, hull_equations, T_world_object, margin_m=0.01)
     n_inside = int(np.count_nonzero(inside))
     if n_inside == 0:
         return ExplanationScores(0, 0.0, 0.0, 0.0)
-    weights = counts[inside].astype(np.float64) if counts is not None else np.ones(n_inside)
     keys = pack_keys(voxel_keys(points_world[inside], config.voxel_m))
     _, inverse = np.unique(keys, return_inverse=True)
-    per_voxel = np.bincount(inverse, weights=weights)
+    # Counts of (already voxel-downsampled) surface points per scoring voxel; the
+    # observation counts are deliberately not used: how often a surface was seen says
+    # where the robot went, not how well the asset fits.
+    per_voxel = np.bincount(inverse).astype(np.float64)
     mu, sigma = float(per_voxel.mean()), float(per_voxel.std())
     cv = sigma / mu if mu > 0 else 1.0
     total_voxels = max(1.0, hull_volume_m3 / config.voxel_m**3)

@@ -1,0 +1,150 @@
+"""``assetmap run`` (map a sequence) and ``assetmap demo`` (the whole job on the
+embedded default world)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import tyro
+
+SceneName = Literal["small_office", "hallway", "lounge"]
+
+
+@dataclass
+class Run:
+    """Map a posed RGB-D sequence with an asset library; write map.json, map.usda, map.glb,
+    topdown.png, timings.json, report.json and config.json into OUT."""
+
+    sequence: tyro.conf.Positional[Path]
+    """Sequence folder (the project's format, or TUM / ScanNet / 7-Scenes / a bag: see --format)."""
+    assets: Path
+    """Asset library folder (with catalog.json; `assetmap assets build` makes one)."""
+    out: Path
+    """Output folder."""
+    format: str = "auto"
+    """Input format: auto, folder, tum, scannet, 7scenes, rosbag, realsense."""
+    preset: Literal["default", "fast", "paper"] = "default"
+    """Named configuration (see assetmap.config.preset)."""
+    stride: int = 1
+    """Use every N-th frame."""
+    max_frames: int | None = None
+    """Stop after this many frames."""
+    resume: bool = False
+    """Continue a killed run from OUT/checkpoint.json (same config gives the same map)."""
+    no_settle: bool = False
+    """Skip physics settling."""
+
+    def run(self) -> int:
+        from assetmap.config import preset
+
+        cfg = preset(self.preset)
+        if self.no_settle:
+            cfg.settle = None
+        result = run_with_progress(self.sequence, self.assets, self.out, cfg, self.format, self.stride,
+                                   self.max_frames, self.resume)
+        _print_run_summary(result)
+        return 0
+
+
+def run_with_progress(sequence: Path, assets: Path, out: Path, cfg, fmt: str = "auto", stride: int = 1,
+                      max_frames: int | None = None, resume: bool = False):
+    """Open the source and library, then run the pipeline with a rich progress bar."""
+    from rich.progress import TextColumn
+
+    from assetmap.assets.library import AssetLibrary
+    from assetmap.console import console, progress
+    from assetmap.io.open import open_source
+    from assetmap.mapper import Mapper
+    from assetmap.pipeline import run_sequence
+    from assetmap.retrieval.index import Retriever
+
+    source = open_source(sequence, format=fmt, stride=stride, max_frames=max_frames)
+    library = AssetLibrary.load(assets)
+    with console.status(f"loading the retrieval index of {len(library)} assets (built once, then cached)"):
+        retriever = Retriever.for_library(library, config=cfg.retrieval.index)
+    mapper = Mapper(cfg, library, retriever=retriever)
+    with progress(TextColumn("slots {task.fields[slots]}  objects {task.fields[objects]}")) as bar:
+        task = bar.add_task("mapping", total=len(source), slots=0, objects=0)
+
+        def on_frame(report) -> None:
+            bar.update(task, advance=1, slots=report.slots, objects=report.objects)
+
+        return run_sequence(source, library, cfg, out, resume=resume, on_frame=on_frame, mapper=mapper)
+
+
+def _print_run_summary(result) -> None:
+    from rich.table import Table
+
+    from assetmap.console import console
+
+    t = result.timings
+    table = Table(title=f"map: {len(result.scene.objects)} objects")
+    table.add_column("category")
+    table.add_column("count", justify="right")
+    counts: dict[str, int] = {}
+    for o in result.scene.objects:
+        counts[o.category] = counts.get(o.category, 0) + 1
+    for k, v in sorted(counts.items()):
+        table.add_row(k, str(v))
+    console.print(table)
+    console.print(f"{t['frames']} frames, {t['end_to_end_per_frame']['mean_s'] * 1000:.0f} ms per frame end to end")
+    for name, path in result.outputs.items():
+        console.print(f"  {name:8s} {path}")
+
+
+@dataclass
+class Demo:
+    """The whole job on the embedded default world: build the procedural library (once),
+    synthesise a scene, map it, evaluate against ground truth, and say where everything is."""
+
+    out: Path = Path("demo_out")
+    """Output folder (library/, sequence/, run/, eval/ inside)."""
+    scene: SceneName = "small_office"
+    """Synthetic scene type."""
+    seed: int = 0
+    """Scene seed."""
+    frames: int | None = None
+    """Frames to synthesise (default: the scene's full trajectory)."""
+    preset: Literal["default", "fast", "paper"] = "default"
+    """Mapper configuration preset."""
+
+    def run(self) -> int:
+        from assetmap.assets.library import AssetLibrary, build_library
+        from assetmap.config import preset
+        from assetmap.console import console
+        from assetmap.synth.sequence import SynthConfig, synthesize
+        from assetmap.synth.trajectory import TrajectoryConfig
+
+        out = self.out
+        lib_dir = out / "library"
+        if (lib_dir / "catalog.json").exists():
+            library = AssetLibrary.load(lib_dir)
+            console.print(f"library: {len(library)} assets in {lib_dir} (cached)")
+        else:
+            with console.status("building the procedural asset library"):
+                library = build_library(lib_dir, seed=0)
+            console.print(f"library: built {len(library)} assets in {lib_dir}")
+        seq_dir = out / "sequence" / f"{self.scene}_{self.seed}"
+        if not (seq_dir / "sequence.json").exists():
+            cfg = SynthConfig(scene=self.scene, seed=self.seed, trajectory=TrajectoryConfig(frames=self.frames))
+            with console.status(f"synthesising {self.scene} (seed {self.seed})"):
+                synthesize(cfg, seq_dir)
+        console.print(f"sequence: {seq_dir}")
+        result = run_with_progress(seq_dir, lib_dir, out / "run", preset(self.preset))
+        _print_run_summary(result)
+        _evaluate(result.outputs["map"], seq_dir, out / "eval", f"{self.scene} seed {self.seed}")
+        console.print(f"[bold]done[/]: map {result.outputs['map']}, usd {result.outputs['usd']}, "
+                      f"evaluation {out / 'eval'}")
+        return 0
+
+
+def _evaluate(map_path: Path, gt: Path, out: Path, scene: str) -> None:
+    """Evaluate a map against ground truth and print the tables (as ``assetmap eval`` does)."""
+    from assetmap.commands.eval import Eval
+
+    Eval(map_path, gt, out=out, scene=scene, method="assetmap (embedded default)").run()
+
+
+COMMANDS = {"run": Run, "demo": Demo}
