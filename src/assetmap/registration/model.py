@@ -184,7 +184,7 @@ def _fpfh(points: np.ndarray, voxel_m: float, normals: np.ndarray | None = None,
 class ModelCache:
     """LRU cache of :class:`AssetModel` per asset id, built from a library on demand."""
 
-    def __init__(self, library, config: RegistrationConfig, capacity: int = 256, seed: int = 0):
+    def __init__(self, library, config: RegistrationConfig, capacity: int = 96, seed: int = 0):
         self.library = library
         self.config = config
         self.capacity = capacity
