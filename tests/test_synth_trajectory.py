@@ -52,9 +52,9 @@ def test_keeps_clear_of_walls_and_objects(office):
     p = points(traj.positions[:, :2])
     assert all(scene.floorplan.contains(q) for q in p)
     walls = scene.floorplan.exterior
-    assert shp_distance(walls, p).min() > 0.25
+    assert shp_distance(walls, p).min() > 0.3
     for fp in scene.obstacle_footprints():
-        assert shp_distance(fp, p).min() > 0.25
+        assert shp_distance(fp, p).min() > 0.3
 
 
 def test_frame_count_defaults_and_override(office):

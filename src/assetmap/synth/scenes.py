@@ -625,8 +625,13 @@ def _place_desk_with_chair(layout: _Layout, edge: _Edge, s: float) -> int:
     return placed
 
 
-def _place_table_cluster(layout: _Layout, center: np.ndarray, kind: str, n_chairs: int) -> tuple[int, int]:
-    """A table with chairs around it, facing it. Returns (tables, chairs) placed."""
+def _place_table_cluster(layout: _Layout, center: np.ndarray, kind: str, n_chairs: int,
+                         open_dir: np.ndarray | None = None) -> tuple[int, int]:
+    """A table with chairs around it, facing it. Returns (tables, chairs) placed.
+
+    ``open_dir`` (2,) points to where people come from: a couch goes on the far side,
+    so that it does not hide the low coffee table from the walkway.
+    """
     rng = layout.rng
     table_family = {
         "round": "round_table", "square": "square_table", "meeting": "meeting_table",
@@ -655,7 +660,12 @@ def _place_table_cluster(layout: _Layout, center: np.ndarray, kind: str, n_chair
     else:
         if kind == "coffee":
             # The couch faces a long side of the coffee table.
-            base = t_obj.box.yaw + (0.0 if half[0] < half[1] else math.pi / 2) + (math.pi if rng.random() < 0.5 else 0.0)
+            base = t_obj.box.yaw + (0.0 if half[0] < half[1] else math.pi / 2)
+            if open_dir is not None:
+                flip = float(np.dot([math.cos(base), math.sin(base)], open_dir)) > 0
+            else:
+                flip = bool(rng.random() < 0.5)
+            base += math.pi if flip else 0.0
         slots = [(base + 2 * math.pi * k / n_chairs + math.radians(rng.normal(0, 6)), 0.0) for k in range(n_chairs)]
     for k, (a, u) in enumerate(slots):
         if kind == "coffee" and k <= 1:
@@ -809,7 +819,8 @@ def hallway(seed: int, config: SceneConfig | None = None) -> Scene:
         for cx in (minx + (maxx - minx) * 0.28, minx + (maxx - minx) * 0.72):
             kind = _choice(rng, ["round", "round", "square", "coffee", "high"])
             n = {"round": 4, "square": 4, "coffee": 3, "high": 3}[kind]
-            t, c = _place_table_cluster(layout, np.array([cx, inner_y]) + rng.normal(0, 0.1, 2), kind, n)
+            towards_corridor = np.array([0.0, -1.0 if miny >= Wc - 0.1 else 1.0])
+            t, c = _place_table_cluster(layout, np.array([cx, inner_y]) + rng.normal(0, 0.1, 2), kind, n, towards_corridor)
             tables += t
             chairs += c
     _add_doors(layout, 14, long_edges, booth_prob=0.07)
@@ -840,16 +851,24 @@ def lounge(seed: int, config: SceneConfig | None = None) -> Scene:
             s += w + float(rng.uniform(0.6, 1.4))
     door_edges = [e for e in layout.edges if e not in window_edges] or layout.edges
     _add_doors(layout, 2, door_edges)
-    # Clusters on a jittered grid with aisles between them.
+    # Clusters on a jittered grid with aisles between them (kept free for walking).
     nx, ny = 3, 3
+    aisle = 0.9
+    for i in range(1, nx):
+        layout.keepouts.append(shapely_box(i * W / nx - aisle / 2, 0.0, i * W / nx + aisle / 2, L))
+    for j in range(1, ny):
+        layout.keepouts.append(shapely_box(0.0, j * L / ny - aisle / 2, W, j * L / ny + aisle / 2))
     cells = [(i, j) for i in range(nx) for j in range(ny)]
     rng.shuffle(cells)
     kinds = ["round", "side", "coffee", "round", "high", "square", "side", "coffee", "round"]
     for (i, j), kind in zip(cells, kinds, strict=True):
-        c = np.array([(i + 0.5) * W / nx, (j + 0.5) * L / ny]) + rng.uniform(-0.35, 0.35, 2)
+        c = np.array([(i + 0.5) * W / nx, (j + 0.5) * L / ny]) + rng.uniform(-0.2, 0.2, 2)
         n = {"round": int(rng.integers(3, 5)), "square": 4, "high": 3, "coffee": 3, "side": 2}[kind]
-        _place_table_cluster(layout, c, kind, n)
+        to_centre = np.array([W / 2, L / 2]) - c
+        open_dir = to_centre / np.linalg.norm(to_centre) if np.linalg.norm(to_centre) > 0.5 else None
+        _place_table_cluster(layout, c, kind, n, open_dir)
     _place_along_walls(layout, ["bookshelf", "cabinet", "shelf", "sofa"], 3, door_edges)
+    _place_along_walls(layout, ["lounge_chair", "lounge_chair", "stacking_chair"], int(rng.integers(2, 5)), window_edges)
     _place_clutter(layout, int(rng.integers(5, 9)))
     return _finish(layout, "lounge", seed, config, rng)
 

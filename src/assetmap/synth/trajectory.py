@@ -48,7 +48,7 @@ class TrajectoryConfig:
     """Range the camera height is drawn from, metres."""
     pitch_up_deg: tuple[float, float] = (5.0, 10.0)
     """Range the camera's upward pitch is drawn from, degrees."""
-    robot_radius_m: float = 0.35
+    robot_radius_m: float = 0.40
     """Clearance kept from walls and object footprints, metres."""
     view_distance_m: tuple[float, float] = (1.1, 2.4)
     """Distances at which viewpoints are sought in front of an object, metres."""
@@ -115,7 +115,8 @@ class _Grid:
         for fp in scene.obstacle_footprints():
             blocked |= contains_xy(fp, gx, gy)
         # Distance (metres) from each cell to the nearest wall or object.
-        self.clearance = ndimage.distance_transform_edt(~blocked) * res
+        # (Centre-to-centre distances overestimate by up to half a cell diagonal.)
+        self.clearance = np.maximum(ndimage.distance_transform_edt(~blocked) * res - 0.71 * res, 0.0)
         self.free = self.clearance >= config.robot_radius_m
         self.shape = (nx, ny)
         self.xs, self.ys = xs, ys
@@ -157,8 +158,49 @@ class _Grid:
         return ndimage.map_coordinates(self.clearance, [fx, fy], order=1, mode="nearest")
 
 
+class _Visibility:
+    """Fraction of an object's surface points a camera at some xy sees (ray casts)."""
+
+    def __init__(self, scene: Scene, height_m: float, rng: np.random.Generator, n_points: int = 16) -> None:
+        import open3d as o3d
+
+        self._o3d = o3d
+        self.height = height_m
+        self.rs = o3d.t.geometry.RaycastingScene()
+        self.geom_to_id: dict[int, int] = {}
+        for part in scene.structure:
+            if part.name in ("walls", "rooms_behind_doors"):
+                self.rs.add_triangles(o3d.core.Tensor(np.asarray(part.mesh.vertices, np.float32)),
+                                      o3d.core.Tensor(np.asarray(part.mesh.faces, np.uint32)))
+        self.points: dict[int, np.ndarray] = {}
+        for o in scene.objects:
+            m = o.render_mesh()
+            gid = self.rs.add_triangles(o3d.core.Tensor(m.vertices), o3d.core.Tensor(m.faces.astype(np.uint32)))
+            self.geom_to_id[gid] = o.id
+            pick = rng.choice(len(m.vertices), size=min(n_points, len(m.vertices)), replace=False)
+            self.points[o.id] = m.vertices[pick]
+        self.id_of = np.full(max(self.geom_to_id, default=0) + 2, -1, dtype=np.int64)
+        for g, i in self.geom_to_id.items():
+            self.id_of[g] = i
+
+    def __call__(self, obj, xy: np.ndarray) -> np.ndarray:
+        """(M,) visible fraction of ``obj``'s sample points from each of the (M, 2) positions."""
+        if len(xy) == 0:
+            return np.zeros(0)
+        pts = self.points[obj.id]
+        eye = np.c_[xy, np.full(len(xy), self.height)].astype(np.float32)
+        d = (pts[None, :, :] - eye[:, None, :]).reshape(-1, 3)
+        o = np.repeat(eye, len(pts), axis=0)
+        # Aim a little short of the vertex so that the ray does not graze past it.
+        hit = self.rs.cast_rays(self._o3d.core.Tensor(np.c_[o, d * 0.999].astype(np.float32)))
+        gid = hit["geometry_ids"].numpy().astype(np.int64)
+        gid = np.where(gid < len(self.id_of), gid, len(self.id_of) - 1)
+        seen = (self.id_of[gid] == obj.id) | ~np.isfinite(hit["t_hit"].numpy()) | (hit["t_hit"].numpy() >= 1.0)
+        return seen.reshape(len(xy), len(pts)).mean(axis=1)
+
+
 def _viewpoints(scene: Scene, grid: _Grid, config: TrajectoryConfig, rng: np.random.Generator) -> list[tuple[int, np.ndarray | None]]:
-    """(cell, look-at xy) for the objects, one viewpoint serving nearby objects too."""
+    """(cell, look-at xy) for the objects, one viewpoint serving nearby objects it sees too."""
     free_cells = np.flatnonzero(grid.free.ravel())
     free_xy = np.stack([grid.xs[np.unravel_index(free_cells, grid.shape)[0]],
                         grid.ys[np.unravel_index(free_cells, grid.shape)[1]]], axis=1)
@@ -168,6 +210,7 @@ def _viewpoints(scene: Scene, grid: _Grid, config: TrajectoryConfig, rng: np.ran
     keep = labels.ravel()[free_cells] == main
     free_cells, free_xy = free_cells[keep], free_xy[keep]
     order = sorted(scene.objects, key=lambda o: (o.category == "clutter", o.id))
+    visibility = _Visibility(scene, float(np.mean(config.camera_height_m)), rng)
     views: list[tuple[int, np.ndarray, list[int]]] = []
     lo, hi = config.view_distance_m
     for o in order:
@@ -180,14 +223,19 @@ def _viewpoints(scene: Scene, grid: _Grid, config: TrajectoryConfig, rng: np.ran
         target = 0.5 * (lo + hi) + 0.25 * max(o.box.size[:2].max() - 1.0, 0.0)
         score = np.abs(d - target) - 0.6 * cosang + rng.uniform(0, 0.05, len(d))
         score[(d < lo * 0.8) | (d > hi + 1.5)] = np.inf
-        k = int(np.argmin(score))
-        if not np.isfinite(score[k]):
-            k = int(np.argmin(d))
+        if not np.isfinite(score).any():
+            score = d.copy()
+        # Among the best candidates, prefer the one that sees most of the object.
+        cand = np.argsort(score)[:24]
+        cand = cand[np.isfinite(score[cand])]
+        vis = visibility(o, free_xy[cand])
+        k = int(cand[np.argmin(score[cand] - 1.5 * vis)])
         cell, xy = int(free_cells[k]), free_xy[k]
         # Every not-yet-covered object within reach of this viewpoint is covered by it.
         covered = [p.id for p in order if np.linalg.norm(p.box.center[:2] - xy) < hi + 0.3 and
                    not any(p.id in ids for _, _, ids in views) and
-                   np.linalg.norm(p.box.center[:2] - c) < 0.9]
+                   np.linalg.norm(p.box.center[:2] - c) < 0.9 and
+                   (p.id == o.id or visibility(p, xy[None])[0] >= 0.4)]
         views.append((cell, c, covered or [o.id]))
     out: list[tuple[int, np.ndarray | None]] = [(cell, look) for cell, look, _ in views]
     # Patrol points along a ring inside the walls, so the robot walks the whole space.
