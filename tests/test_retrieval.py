@@ -77,8 +77,8 @@ def test_partial_views_retrieve_their_asset(library, retriever):
         ids = [m.asset_id for m in retriever.query(Slot(0, p, c, views=views), k=5)]
         top1 += ids[0] == a.asset_id
         top5 += a.asset_id in ids
-    # Measured on this toy library (27 assets, seed 1/7): top-1 0.89, top-5 1.00.
-    assert top1 / len(assets) >= 0.7
+    # Measured on this toy library (27 assets, seeds 1 and 7): top-1 0.96, top-5 1.00.
+    assert top1 / len(assets) >= 0.8
     assert top5 / len(assets) >= 0.9
 
 

@@ -18,7 +18,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from assetmap.geometry.voxels import voxel_downsample
+from assetmap.geometry.voxels import pack_keys, voxel_keys
 from assetmap.retrieval.views import AssetView
 from assetmap.types import Slot
 
@@ -152,7 +152,8 @@ class GeometricEmbedder:
         """(dim,) float32 unit descriptor of (N, 3) points, z up, metres.
 
         ``floor_z`` is the floor height in the points' frame; None uses the lowest point
-        (robust 0.5th percentile), as the floor is removed from slots.
+        (robust 0.5th percentile), as the floor is removed from slots. Points are reduced
+        to one per ``voxel_m`` voxel first, so the descriptor does not depend on density.
         """
         points = np.asarray(points, dtype=np.float64)
         if points.ndim != 2 or points.shape[1] != 3:
@@ -166,14 +167,17 @@ class GeometricEmbedder:
             if colors.shape != points.shape:
                 raise ValueError(f"embed_points: colors {colors.shape} do not match points {points.shape}")
         c = self.config
-        pts, cols = voxel_downsample(points, c.voxel_m, None if colors is None else colors.astype(np.float32))
-        pts = pts.astype(np.float64)
-        z0 = float(np.percentile(points[:, 2], 0.5)) if floor_z is None else float(floor_z)
+        # One point per occupied voxel (the first): as density-independent as centroids, cheaper.
+        _, first = np.unique(pack_keys(voxel_keys(points, c.voxel_m)), return_index=True)
+        pts = points[first]
+        cols = None if colors is None else colors[first]
+        z0 = float(np.percentile(pts[:, 2], 0.5)) if floor_z is None else float(floor_z)
         z = pts[:, 2] - z0
+        uv, sides = self._footprint_axes(pts)
         blocks = [
             _soft_hist(z, 0.0, c.max_height_m, c.height_bins),
-            self._extent_block(pts, z),
-            self._grid_block(pts, z),
+            self._extent_block(z, sides),
+            self._grid_block(uv, z),
             self._d2_block(pts),
             self._pca_block(pts),
             _color_hist(cols, c.color_bins) if cols is not None else np.zeros(c.color_bins + 3),
@@ -209,22 +213,20 @@ class GeometricEmbedder:
         centre_uv = (lo + hi) / 2
         return uv - centre_uv, hi - lo
 
-    def _extent_block(self, pts: np.ndarray, z: np.ndarray) -> np.ndarray:
+    def _extent_block(self, z: np.ndarray, sides: np.ndarray) -> np.ndarray:
         c = self.config
-        _, sides = self._footprint_axes(pts)
         height = float(np.percentile(z, 99.5))
         long_side, short_side = float(max(sides)), float(min(sides))
         return np.concatenate([self._rbf(v, self._extent_centres, c.extent_sigma_m)
                                for v in (height, long_side, short_side)])
 
-    def _grid_block(self, pts: np.ndarray, z: np.ndarray) -> np.ndarray:
+    def _grid_block(self, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
         c = self.config
-        uv, _ = self._footprint_axes(pts)
         r = np.linalg.norm(uv, axis=1)
         hi = np.clip((z / c.max_height_m * c.grid_height_bins).astype(int), 0, c.grid_height_bins - 1)
         ri = np.clip((r / c.max_radius_m * c.grid_radius_bins).astype(int), 0, c.grid_radius_bins - 1)
         grid = np.bincount(hi * c.grid_radius_bins + ri, minlength=c.grid_height_bins * c.grid_radius_bins)
-        return grid / max(len(pts), 1)
+        return grid / max(len(uv), 1)
 
     def _d2_block(self, pts: np.ndarray) -> np.ndarray:
         c = self.config

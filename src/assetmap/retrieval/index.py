@@ -65,6 +65,8 @@ class IndexConfig:
     """IVF cells; 0 = 4 * sqrt(rows)."""
     ivf_nprobe: int = 16
     """IVF cells visited per query."""
+    threads: int = 1
+    """FAISS OpenMP threads (process-wide); single queries are fastest on one. 0 = FAISS's default."""
 
     def to_dict(self) -> dict:
         return {"views": self.views.to_dict(), "kind": self.kind}
@@ -118,7 +120,14 @@ class AssetIndex:
         cats = np.asarray(self.categories)
         for cat in sorted(set(self.categories)):
             rows = np.flatnonzero(cats[self.row_asset] == cat)
-            self._by_category[cat] = (rows, np.ascontiguousarray(self.vectors[rows]))  # no copy per query
+            vecs = np.ascontiguousarray(self.vectors[rows])  # no copy per query
+            # Large categories get their own FAISS index (exact numpy search below that).
+            sub = _make_faiss(vecs, self.config) if len(rows) >= self.config.approx_min_rows else None
+            self._by_category[cat] = (rows, vecs, sub)
+        if self.config.threads > 0:
+            import faiss
+
+            faiss.omp_set_num_threads(self.config.threads)
         if self._faiss is None:
             self._faiss = _make_faiss(self.vectors, self.config)
 
@@ -242,7 +251,8 @@ class AssetIndex:
         """Top-``k`` assets for a (dim,) unit query, each scored by its best view.
 
         ``category`` restricts the search to assets of that category (exact search over
-        their rows); an unknown category gives an empty list.
+        their rows, or the category's own FAISS index from ``approx_min_rows`` rows); an
+        unknown category gives an empty list.
         """
         q = np.asarray(query, dtype=np.float32).reshape(1, -1)
         if q.shape[1] != self.dim:
@@ -259,12 +269,17 @@ class AssetIndex:
             entry = self._by_category.get(category)
             if entry is None:
                 return []
-            cand, vecs = entry
-            s = vecs @ q[0]
+            cand, vecs, sub = entry
             m = min(len(cand), n_rows)
-            top = np.argpartition(-s, m - 1)[:m] if m < len(cand) else np.arange(len(cand))
-            top = top[np.argsort(-s[top], kind="stable")]
-            sims, rows = s[top], cand[top]
+            if sub is not None:
+                sims, local = sub.search(q, m)
+                ok = local[0] >= 0
+                sims, rows = sims[0][ok], cand[local[0][ok]]
+            else:
+                s = vecs @ q[0]
+                top = np.argpartition(-s, m - 1)[:m] if m < len(cand) else np.arange(len(cand))
+                top = top[np.argsort(-s[top], kind="stable")]
+                sims, rows = s[top], cand[top]
         out: list[AssetMatch] = []
         seen: set[int] = set()
         for s, r in zip(sims, rows, strict=True):  # rows come best first: the first hit is the max
