@@ -27,7 +27,7 @@ def _wall_render(z: float):
     return SceneRenderer([_box([0.02, 40, 40], [z + 0.01, 0, 0])], K).render(CAM)
 
 
-ONLY = {name: False for name in ("depth_noise", "range_limits", "holes", "flying_pixels", "glass",
+ONLY = {name: False for name in ("depth_noise", "range_limits", "holes", "stereo_shadow", "flying_pixels", "glass",
                                  "rgb_noise", "motion_blur", "odometry_noise")}
 
 
@@ -86,6 +86,22 @@ def test_flying_pixels_at_depth_edges():
     ys, xs = np.nonzero(fly)
     jumps = np.abs(r.depth_m[ys, np.clip(xs + 1, 0, K.width - 1)] - r.depth_m[ys, np.clip(xs - 1, 0, K.width - 1)])
     assert (jumps > 1.0).all()
+
+
+def test_stereo_shadow_band_left_of_foreground():
+    near = _box([0.02, 0.6, 4], [1.0, 0, 0])  # spans image columns ~ [u0, u1]
+    far = _box([0.02, 40, 40], [3.0, 0, 0])
+    r = SceneRenderer([near, far], K).render(CAM)
+    cfg = SensorConfig(**{**ONLY, "stereo_shadow": True})
+    d = SensorModel(cfg, fx=K.fx).depth(r, np.random.default_rng(0))
+    row = K.height // 2
+    near_cols = np.flatnonzero(np.abs(r.depth_m[row] - 1.0) < 0.01)
+    hidden = np.flatnonzero(d[row] == 0)
+    # Band width = disparity difference = f B (1/z_near - 1/z_far).
+    width = K.fx * cfg.baseline_m * (1 / 1.0 - 1 / 3.0)
+    assert len(hidden) == pytest.approx(width, abs=1.5)
+    assert hidden.max() < near_cols.min() and hidden.min() >= near_cols.min() - width - 2
+    assert (d[row, near_cols] > 0).all()
 
 
 def test_glass_has_no_depth_except_patches_behind():

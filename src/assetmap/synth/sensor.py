@@ -48,6 +48,11 @@ class SensorConfig:
     """Mean number of blob holes per frame (Poisson)."""
     blob_radius_px: tuple[float, float] = (3.0, 14.0)
     """Range of blob radii, pixels."""
+    stereo_shadow: bool = True
+    """Invalidate background pixels the projector/second imager cannot see: a band left of
+    every foreground edge, as wide as the disparity difference (the D435's occlusion band)."""
+    baseline_m: float = 0.05
+    """Stereo baseline for the occlusion band, metres."""
     grazing_deg: float = 82.0
     """Incidence angle beyond which depth drops out (with growing probability)."""
     flying_pixels: bool = True
@@ -106,10 +111,12 @@ class SensorModel:
 
     Args:
         config: the effects to apply.
+        fx: focal length of the depth camera, pixels (for the stereo occlusion band).
     """
 
-    def __init__(self, config: SensorConfig | None = None) -> None:
+    def __init__(self, config: SensorConfig | None = None, fx: float = 615.0) -> None:
         self.config = config or SensorConfig()
+        self.fx = float(fx)
         self._vig: np.ndarray | None = None
         self._bank: np.ndarray | None = None
 
@@ -123,6 +130,8 @@ class SensorModel:
             behind = _blob_field(render.glass.shape, rng, sigma_px=6.0) < cfg.glass_behind_prob
             g = render.glass
             depth[g] = np.where(behind[g], render.depth_through_m[g], 0.0)
+        if cfg.stereo_shadow:
+            depth[_stereo_shadow(depth, cfg.baseline_m * self.fx)] = 0.0
         if cfg.flying_pixels:
             depth = _flying_pixels(depth, cfg, rng)
         if cfg.depth_noise:
@@ -223,6 +232,24 @@ def _blob_holes(shape: tuple[int, int], cfg: SensorConfig, rng: np.random.Genera
         jitter = rng.uniform(0.7, 1.0, size=yy.shape)
         mask[y0:y1, x0:x1] |= ((yy - cy) / ry) ** 2 + ((xx - cx) / rx) ** 2 <= jitter
     return mask
+
+
+def _stereo_shadow(depth: np.ndarray, f_times_b: float) -> np.ndarray:
+    """(H, W) bool pixels hidden from the second view of a stereo pair whose baseline
+    points to +u: pixel u is hidden when some pixel u + s (s > 0) is nearer by a
+    disparity of at least s. ``M(u) = max_s (disp(u + s) - s)`` is built by doubling
+    the range of s (max-plus convolution with a linear kernel)."""
+    disp = np.where(depth > 0, f_times_b / np.maximum(depth, 1e-6), 0.0).astype(np.float32)
+    H, W = disp.shape
+    M = np.full((H, W), -np.inf, dtype=np.float32)
+    M[:, :-1] = disp[:, 1:] - 1.0  # s = 1
+    span, max_s = 1, float(disp.max())
+    while span < max_s and span < W:
+        shifted = np.full((H, W), -np.inf, dtype=np.float32)
+        shifted[:, :-span] = M[:, span:] - span
+        np.maximum(M, shifted, out=M)
+        span *= 2
+    return (M > disp + 0.5) & (depth > 0)
 
 
 def _flying_pixels(depth: np.ndarray, cfg: SensorConfig, rng: np.random.Generator) -> np.ndarray:

@@ -84,7 +84,7 @@ def synthesize(
     traj = plan_trajectory(scene, config.trajectory, seed=config.seed)
     K = CameraIntrinsics.realsense_d435(config.width, config.height)
     renderer = SceneRenderer(scene.render_meshes(), K, config.render)
-    sensor = SensorModel(config.sensor)
+    sensor = SensorModel(config.sensor, fx=K.fx)
     rng = np.random.default_rng([int(config.seed), 1234])
     T_odom = odometry_poses(traj.T_world_cam, config.sensor, rng)
     meta = {
