@@ -117,17 +117,16 @@ class AssetIndex:
         if len(self.asset_ids) == 0:
             raise ValueError("AssetIndex: the library is empty")
         self._views_per_asset = int(np.bincount(self.row_asset).max())
-        cats = np.asarray(self.categories)
-        for cat in sorted(set(self.categories)):
-            rows = np.flatnonzero(cats[self.row_asset] == cat)
-            vecs = np.ascontiguousarray(self.vectors[rows])  # no copy per query
-            # Large categories get their own FAISS index (exact numpy search below that).
-            sub = _make_faiss(vecs, self.config) if len(rows) >= self.config.approx_min_rows else None
-            self._by_category[cat] = (rows, vecs, sub)
         if self.config.threads > 0:
             import faiss
 
             faiss.omp_set_num_threads(self.config.threads)
+        cats = np.asarray(self.categories)
+        for cat in sorted(set(self.categories)):
+            rows = np.flatnonzero(cats[self.row_asset] == cat)
+            # Each category gets its own FAISS index (flat, or approximate when large): a
+            # filtered query costs what an unfiltered one over that category would.
+            self._by_category[cat] = (rows, _make_faiss(np.ascontiguousarray(self.vectors[rows]), self.config))
         if self._faiss is None:
             self._faiss = _make_faiss(self.vectors, self.config)
 
@@ -250,9 +249,8 @@ class AssetIndex:
     def search(self, query: np.ndarray, k: int = 5, category: str | None = None) -> list[AssetMatch]:
         """Top-``k`` assets for a (dim,) unit query, each scored by its best view.
 
-        ``category`` restricts the search to assets of that category (exact search over
-        their rows, or the category's own FAISS index from ``approx_min_rows`` rows); an
-        unknown category gives an empty list.
+        ``category`` restricts the search to assets of that category (the category's own
+        FAISS index); an unknown category gives an empty list.
         """
         q = np.asarray(query, dtype=np.float32).reshape(1, -1)
         if q.shape[1] != self.dim:
@@ -269,17 +267,10 @@ class AssetIndex:
             entry = self._by_category.get(category)
             if entry is None:
                 return []
-            cand, vecs, sub = entry
-            m = min(len(cand), n_rows)
-            if sub is not None:
-                sims, local = sub.search(q, m)
-                ok = local[0] >= 0
-                sims, rows = sims[0][ok], cand[local[0][ok]]
-            else:
-                s = vecs @ q[0]
-                top = np.argpartition(-s, m - 1)[:m] if m < len(cand) else np.arange(len(cand))
-                top = top[np.argsort(-s[top], kind="stable")]
-                sims, rows = s[top], cand[top]
+            cand, sub = entry
+            sims, local = sub.search(q, min(len(cand), n_rows))
+            ok = local[0] >= 0
+            sims, rows = sims[0][ok], cand[local[0][ok]]
         out: list[AssetMatch] = []
         seen: set[int] = set()
         for s, r in zip(sims, rows, strict=True):  # rows come best first: the first hit is the max
