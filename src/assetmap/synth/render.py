@@ -74,7 +74,7 @@ class RenderMesh:
 class RenderConfig:
     """Lighting of the synthetic RGB."""
 
-    ambient: float = 0.38
+    ambient: float = 0.42
     """Light reaching every surface (fraction of albedo)."""
     overhead: float = 0.50
     """Strength of the soft overhead light (Lambert on the face normal)."""
