@@ -55,6 +55,7 @@ def test_empty_library_is_a_clear_error(tmp_path):
         Mapper(quick_config(), lib)
 
 
+@pytest.mark.slow
 def test_a_killed_run_resumes_to_the_same_map(library, short_sequence, tmp_path):
     cfg = quick_config()
     full = run_sequence(FolderSource(short_sequence), library, cfg, tmp_path / "full")
@@ -76,6 +77,7 @@ def test_a_killed_run_resumes_to_the_same_map(library, short_sequence, tmp_path)
     assert not (killed_dir / "checkpoint.json").exists()
 
 
+@pytest.mark.slow
 def test_outputs_are_written_and_read_back(library, short_sequence, tmp_path):
     from pxr import Usd, UsdGeom
 
@@ -106,3 +108,18 @@ class _KilledAfter:
             if i == self.n - 1:
                 raise RuntimeError("killed")
             yield frame
+
+
+def test_an_unreadable_frame_keeps_the_work_done(library, short_sequence, tmp_path):
+    import shutil
+
+    seq = tmp_path / "seq"
+    shutil.copytree(short_sequence, seq)
+    bad = sorted((seq / "depth").glob("*.png"))[9]
+    bad.write_bytes(b"not a png")
+    out = tmp_path / "out"
+    with pytest.raises(ValueError, match="--resume") as err:
+        run_sequence(FolderSource(seq), library, quick_config(), out)
+    assert bad.name in str(err.value)
+    state = json.loads((out / "checkpoint.json").read_text())
+    assert state["next_frame"] == 9 and state["frames_seen"] == 9

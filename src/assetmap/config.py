@@ -13,6 +13,7 @@ from assetmap.perception.geometric import GeometricSegmenterConfig
 from assetmap.physics.config import SettleConfig
 from assetmap.reconcile.clusters import ReconcileConfig
 from assetmap.registration.config import RegistrationConfig
+from assetmap.registration.rerank import ExplainConfig
 from assetmap.retrieval.index import IndexConfig
 from assetmap.tracking.slots import TrackerConfig
 
@@ -23,8 +24,6 @@ class RetrievalConfig:
 
     embedder: str = "geometric"
     """Embedder backend: ``geometric`` (embedded default, no weights)."""
-    top_k: int = 5
-    """Candidates retrieved per slot, each then registered and re-ranked by fit."""
     label_filter: bool = True
     """Restrict candidates to the slot's canonical label when the segmenter gives one."""
     index: IndexConfig = field(default_factory=IndexConfig)
@@ -41,8 +40,12 @@ class MapperConfig:
     """Association of detections into slots."""
     retrieval: RetrievalConfig = field(default_factory=RetrievalConfig)
     """Asset retrieval."""
-    registration: RegistrationConfig = field(default_factory=RegistrationConfig)
-    """Registration of candidates to slot points."""
+    registration: RegistrationConfig = field(default_factory=lambda: RegistrationConfig(min_fitness=0.35))
+    """Registration of candidates to slot points. Fits explaining under 35 % of a slot's
+    points are rejected (the paper's 0.10 let people and posters in a real room through
+    as chairs; on the synthetic benchmark no true object fitted below 0.45)."""
+    explain: ExplainConfig = field(default_factory=ExplainConfig)
+    """How many candidates are registered per slot, and fitting several assets to one slot."""
     reconcile: ReconcileConfig = field(default_factory=ReconcileConfig)
     """Clustering and selection of placed assets."""
     settle: SettleConfig | None = field(default_factory=SettleConfig)
@@ -77,7 +80,8 @@ def preset(name: str) -> MapperConfig:
     if name == "fast":
         cfg = MapperConfig(settle=None)
         cfg.registration.n_yaw_starts = 4
-        cfg.retrieval.top_k = 3
+        cfg.explain.k = 3
+        cfg.explain.per_category_k = 0
         return cfg
     if name == "paper":
         cfg = MapperConfig()

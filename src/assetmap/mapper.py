@@ -86,6 +86,10 @@ class Mapper:
         self.retriever = retriever
         self.tracker = SlotTracker(config.tracker)
         self._reg_config = dataclasses.replace(config.registration)  # floor height filled in as found
+        from assetmap.evaluation.labels import LabelCanonicalizer
+
+        self._canonical = LabelCanonicalizer()
+        self._categories = {a.category for a in library}
         self.hulls = HullCache(library)
         self.candidates: dict[int, list[Candidate]] = {}  # slot id -> its candidates
         self.kept: list[Candidate] = []
@@ -192,6 +196,14 @@ class Mapper:
             if not (self._slot_needs_fit(s) or (force and eligible and grew)):
                 continue
             slot = s.to_slot()
+            category = None
+            if cfg.retrieval.label_filter and slot.label is not None:
+                category = self._canonical(slot.label)
+                if category not in self._categories:
+                    # A labelled object of a kind the library has no assets for (a plant).
+                    self.candidates[sid] = []
+                    self.fitted_version[sid], self.fitted_points[sid] = s.version, s.n_points
+                    continue
             t = time.perf_counter()
             retriever.scores.clear()
             try:
@@ -199,7 +211,8 @@ class Mapper:
                 # tuple test draws from), so a resumed run refits a slot exactly as the
                 # uninterrupted one.
                 o3d.utility.random.seed(sid)
-                regs = explain(slot, self.library, retriever, self._reg_config, rng=np.random.default_rng(sid))
+                regs = explain(slot, self.library, retriever, self._reg_config, explain_config=cfg.explain,
+                               rng=np.random.default_rng(sid), category=category)
             except ValueError as e:
                 log.debug("slot %d not fitted: %s", sid, e)
                 regs = []
@@ -252,6 +265,11 @@ class Mapper:
             eq, vol = self.hulls.hull(c.asset.asset_id, c.registration.scale)
             c.scores = explanation_scores(pts[idx], eq, vol, c.registration.T_world_asset,
                                           self.config.reconcile.scores)
+        if not self.config.reconcile.enabled:  # ablation: every fitted candidate stays
+            for c in all_cands:
+                c.scores = c.scores or None
+            self.kept, self._alternatives = list(all_cands), defaultdict(list)
+            return
         result = reconcile(all_cands, self.config.reconcile)
         self.kept = result.kept
         by_id = {c.cand_id: c for c in all_cands}
@@ -278,6 +296,20 @@ class Mapper:
         self.finish_timings = {"fit": t1 - t, "reconciliation": t2 - t1, "settling": t3 - t2} | timings
         scene.metadata["settling"] = settle_info
         return scene
+
+    def slot_arrays(self) -> dict[str, np.ndarray]:
+        """Every slot's points for ``slots.npz``: ``points`` (N, 3) float32 world,
+        ``colors`` (N, 3) uint8, ``slot_ids`` (N,) int32, ``counts`` (N,) int32."""
+        states = [self.tracker.slots[k] for k in sorted(self.tracker.slots)]
+        if not states:
+            return {"points": np.zeros((0, 3), np.float32), "colors": np.zeros((0, 3), np.uint8),
+                    "slot_ids": np.zeros(0, np.int32), "counts": np.zeros(0, np.int32)}
+        return {
+            "points": np.vstack([s.points() for s in states]),
+            "colors": np.vstack([s.colors() for s in states]),
+            "slot_ids": np.concatenate([np.full(s.n_points, s.slot_id, np.int32) for s in states]),
+            "counts": np.concatenate([s.counts for s in states]).astype(np.int32),
+        }
 
     def _settle(self, scene: SceneMap) -> tuple[SceneMap, dict[str, Any]]:
         """Settle with physics; an object that moved into free space is replaced by the
@@ -312,8 +344,13 @@ class Mapper:
                          alt.asset.asset_id)
             return self._scene_map() if changed else None
 
+        from assetmap.physics.plausibility import settle_report
+
         result = settle_with_reranking(scene, self.library.mesh, rerank, cfg, object_points=by_object)
-        return result.scene_map, result.to_dict()
+        settled = result.scene_map
+        # Interpenetration and floating before and after, read by `assetmap eval`.
+        settled.metadata["physics"] = settle_report(scene, result, self.library.mesh, cfg)
+        return settled, result.to_dict()
 
     def _scene_map(self) -> SceneMap:
         objects = []

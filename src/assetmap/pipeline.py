@@ -4,7 +4,7 @@
 frames (so ``resume=True`` continues a killed run and produces the same map), and
 writes the outputs documented in ``docs/formats.md``:
 
-    OUT/map.json  map.usda  map.glb  topdown.png  timings.json  report.json  config.json
+    OUT/map.json  map.usda  map.glb  topdown.png  slots.npz  timings.json  report.json  config.json
 """
 
 from __future__ import annotations
@@ -61,25 +61,33 @@ def run_sequence(
         start = mapper.load_checkpoint(ckpt)
         log.info("resuming at frame %d from %s", start, ckpt.with_suffix(".json"))
     t_run = time.perf_counter()
-    position = 0
-    for position, frame in enumerate(source):
-        if position < start:
+    position = -1
+    try:
+        for position, frame in enumerate(source):
+            if position < start:
+                if on_frame is not None:
+                    on_frame(FrameReport(frame.index, skipped="done before resume"))
+                continue
+            report = mapper.add(frame)
             if on_frame is not None:
-                on_frame(FrameReport(frame.index, skipped="done before resume"))
-            continue
-        report = mapper.add(frame)
-        if on_frame is not None:
-            on_frame(report)
-        if config.checkpoint_every and (position + 1) % config.checkpoint_every == 0:
-            mapper.save_checkpoint(ckpt, position + 1)
+                on_frame(report)
+            if config.checkpoint_every and (position + 1) % config.checkpoint_every == 0:
+                mapper.save_checkpoint(ckpt, position + 1)
+    except ValueError as e:
+        # A frame the source cannot read: keep everything mapped so far.
+        done = max(start, position + 1)
+        mapper.save_checkpoint(ckpt, done)
+        raise ValueError(f"{e}\n  the {done} frames before it are saved in {ckpt.with_suffix('.json')}; "
+                         f"fix or drop that frame, then rerun with --resume") from e
     scene = mapper.finish()
     wall = time.perf_counter() - t_run
     scene.metadata["source"] = str(getattr(source, "root", getattr(source, "path", "")))
     outputs = write_outputs(scene, library, out_dir)
+    outputs["slots"] = _write_npz(out_dir / "slots.npz", mapper.slot_arrays())
     timings = timing_summary(mapper, wall)
     outputs["timings"] = write_json(out_dir / "timings.json", timings)
     outputs["report"] = write_json(out_dir / "report.json", {
-        "frames": position + 1 if position or start else 0,
+        "frames": position + 1,
         "frames_processed": mapper.frames_seen,
         "frames_skipped": {k: v for k, v in mapper.skipped.items()},
         "slots": len(mapper.tracker.slots),
@@ -128,6 +136,16 @@ def timing_summary(mapper: Mapper, wall_s: float) -> dict[str, Any]:
         "finish": finish,
         "per_frame": [r.to_dict() for r in mapper.reports],
     }
+
+
+def _write_npz(path: Path, arrays: dict[str, np.ndarray]) -> Path:
+    import io
+
+    from assetmap.io.atomic import atomic_write_bytes
+
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)
+    return atomic_write_bytes(path, buf.getvalue())
 
 
 def _count_by(scene: SceneMap) -> dict[str, int]:

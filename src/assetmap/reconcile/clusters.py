@@ -24,6 +24,8 @@ log = logging.getLogger(__name__)
 class ReconcileConfig:
     """Clustering and selection of placed assets."""
 
+    enabled: bool = True
+    """False keeps every fitted candidate (an ablation: no reconciliation)."""
     nms_radius_m: float = 0.35
     """Candidates of similar volume whose centres are closer than this are duplicates."""
     nms_iou: float = 0.15

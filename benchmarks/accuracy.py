@@ -1,0 +1,136 @@
+"""Accuracy benchmark: the synthetic scenes x seeds, tables laid out like the paper's.
+
+For every scene and seed: synthesise the sequence (cached), map it with the embedded
+default, evaluate against ground truth; then mean +- std over seeds per scene, and the
+ablations (without retrieval re-ranking, without reconciliation, without settling,
+with the ground-truth segmentation oracle) on the scenes given to --ablation-scenes.
+
+    .venv/bin/python benchmarks/accuracy.py [--scenes small_office hallway lounge]
+        [--seeds 0 1 2] [--stride 1] [--ablation-scenes small_office] [--quick]
+
+Writes benchmarks/results/accuracy.json and accuracy.md. Intermediate sequences and
+runs live in benchmarks/.cache/ (delete it to start afresh).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import platform
+import time
+from pathlib import Path
+
+from assetmap.assets.library import AssetLibrary, build_library
+from assetmap.config import MapperConfig
+from assetmap.evaluation.inputs import evaluate_map
+from assetmap.evaluation.tables import aggregate, markdown_report
+from assetmap.io.atomic import atomic_write_text, write_json
+from assetmap.io.folder import FolderSource
+from assetmap.mapper import Mapper
+from assetmap.pipeline import run_sequence
+
+HERE = Path(__file__).parent
+OUT = HERE / "results"
+CACHE = HERE / ".cache"
+
+
+def variant_config(name: str) -> MapperConfig:
+    cfg = MapperConfig()
+    if name == "no re-ranking":
+        # Retrieval's top-1 only: no registration-based choice among candidates.
+        cfg.explain.k = 1
+        cfg.explain.per_category_k = 0
+    elif name == "no reconciliation":
+        cfg.reconcile.enabled = False
+    elif name == "no settling":
+        cfg.settle = None
+    elif name not in ("full", "oracle segmenter"):
+        raise ValueError(f"unknown variant {name!r}")
+    return cfg
+
+
+def sequence(scene: str, seed: int, frames: int | None) -> Path:
+    from assetmap.synth.sequence import SynthConfig, synthesize
+    from assetmap.synth.trajectory import TrajectoryConfig
+
+    out = CACHE / "sequences" / (f"{scene}_{seed}" + ("" if frames is None else f"_{frames}f"))
+    if not (out / "sequence.json").exists():
+        synthesize(SynthConfig(scene=scene, seed=seed, trajectory=TrajectoryConfig(frames=frames),
+                               previews=False, scene_files=False), out)
+    return out
+
+
+def run_one(library: AssetLibrary, seq: Path, variant: str, stride: int) -> tuple[dict, dict]:
+    cfg = variant_config(variant)
+    segmenter = None
+    if variant == "oracle segmenter":
+        from assetmap.perception.oracle import OracleSegmenter
+
+        segmenter = OracleSegmenter(seq)
+    out = CACHE / "runs" / variant.replace(" ", "_") / f"{seq.name}_s{stride}"
+    mapper = Mapper(cfg, library, segmenter=segmenter)
+    t = time.perf_counter()
+    result = run_sequence(FolderSource(seq, stride=stride), library, cfg, out, mapper=mapper)
+    wall = time.perf_counter() - t
+    physics = result.scene.metadata.get("settling") or None
+    ev, _, _ = evaluate_map(result.scene, seq)
+    d = ev.to_dict()
+    info = {"wall_s": wall, "frames": result.timings["frames"], "objects": len(result.scene.objects),
+            "per_frame_s": result.timings["end_to_end_per_frame"]["mean_s"],
+            "at_rest": None if physics is None else physics.get("at_rest")}
+    return d, info
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--scenes", nargs="+", default=["small_office", "hallway", "lounge"])
+    ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    ap.add_argument("--stride", type=int, default=1, help="use every N-th frame of each sequence")
+    ap.add_argument("--frames", type=int, default=None, help="frames per synthetic sequence (default: scene's)")
+    ap.add_argument("--ablation-scenes", nargs="*", default=["small_office"])
+    ap.add_argument("--quick", action="store_true", help="one seed, small office only, stride 2")
+    args = ap.parse_args()
+    if args.quick:
+        args.scenes, args.seeds, args.stride, args.ablation_scenes = ["small_office"], [0], 2, []
+
+    lib_dir = CACHE / "library"
+    library = AssetLibrary.load(lib_dir) if (lib_dir / "catalog.json").exists() else build_library(lib_dir, 0)
+
+    runs: dict[str, dict[str, list]] = {}
+    infos: dict[str, dict[str, list]] = {}
+    plan = [(s, "full") for s in args.scenes]
+    plan += [(s, v) for s in args.ablation_scenes
+             for v in ("no re-ranking", "no reconciliation", "no settling", "oracle segmenter")]
+    for scene, variant in plan:
+        for seed in args.seeds:
+            seq = sequence(scene, seed, args.frames)
+            print(f"{scene} seed {seed}: {variant} ...", flush=True)
+            d, info = run_one(library, seq, variant, args.stride)
+            runs.setdefault(variant, {}).setdefault(scene, []).append(d)
+            infos.setdefault(variant, {}).setdefault(scene, []).append(info | {"seed": seed})
+            c = d["consolidated"] if "consolidated" in d else d
+            print(f"  {json.dumps({k: c.get(k) for k in ('f1_strict', 'f1_relaxed', 'miou')})} "
+                  f"{info['per_frame_s'] * 1000:.0f} ms/frame", flush=True)
+
+    rows = []
+    summary: dict[str, dict] = {}
+    for variant, by_scene in runs.items():
+        for scene, ds in by_scene.items():
+            agg = aggregate(ds)
+            label = "assetmap" if variant == "full" else f"assetmap, {variant}"
+            rows.append((scene, f"{label} ({len(ds)} seeds)", agg))
+            summary.setdefault(variant, {})[scene] = {"runs": infos[variant][scene], "aggregate": agg.to_dict()
+                                                      if hasattr(agg, "to_dict") else dataclasses.asdict(agg)}
+    meta = {"machine": platform.platform(), "python": platform.python_version(), "seeds": args.seeds,
+            "stride": args.stride, "frames": args.frames, "note": "synthetic scenes, embedded default backends"}
+    OUT.mkdir(exist_ok=True)
+    write_json(OUT / "accuracy.json", {"schema": "assetmap.bench.accuracy/1", "meta": meta, "variants": summary})
+    md = markdown_report(rows, title="Accuracy on the synthetic scenes (mean ± std over seeds)")
+    md += "\n" + "\n".join(f"- {k}: {v}" for k, v in meta.items()) + "\n"
+    atomic_write_text(OUT / "accuracy.md", md)
+    print(md)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,41 @@
+"""End to end on the three synthetic scenes (default seeds): the map finds the objects.
+
+Synthesise -> map with the embedded default (every second frame) -> evaluate. Recall and
+precision count a prediction as correct when it overlaps a ground-truth object of its
+class with 3D IoU >= 0.25 (doors padded by 0.5 m, as the metric suite does). The
+thresholds sit below what `benchmarks/accuracy.py` measures (results/accuracy.md), so
+a regression fails the suite.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from assetmap.config import MapperConfig
+from assetmap.evaluation.inputs import evaluate_map
+from assetmap.evaluation.metrics import EvalConfig
+from assetmap.io.folder import FolderSource
+from assetmap.pipeline import run_sequence
+
+# scene: (min recall, min precision) at IoU >= 0.25, chairs + tables + doors together.
+THRESHOLDS = {
+    "small_office": (0.6, 0.4),
+    "hallway": (0.4, 0.4),
+    "lounge": (0.4, 0.4),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scene", sorted(THRESHOLDS))
+def test_map_finds_the_objects(scene, library, synth_sequence, tmp_path):
+    seq = synth_sequence(scene, seed=0)
+    result = run_sequence(FolderSource(seq, stride=2), library, MapperConfig(), tmp_path)
+    ev, _, _ = evaluate_map(result.scene, seq, config=EvalConfig(tau=0.25))
+    recall, precision = ev.osr_relaxed, ev.osp_relaxed
+    min_recall, min_precision = THRESHOLDS[scene]
+    assert recall >= min_recall, f"{scene}: recall {recall:.2f} < {min_recall}"
+    assert precision >= min_precision, f"{scene}: precision {precision:.2f} < {min_precision}"
+    # After settling nothing is sunk into the floor or flying above it.
+    for obj in result.scene.objects:
+        bottom = obj.box.center[2] - obj.box.size[2] / 2
+        assert -0.03 < bottom < 1.2, f"{obj.label} {obj.object_id}: bottom at {bottom:.2f} m"
