@@ -21,6 +21,7 @@ GROUP_MODULES = [
     "assetmap.commands.pipeline",
     "assetmap.commands.info",
     "assetmap.commands.eval",
+    "assetmap.commands.view",
     "assetmap.commands.convert",
     "assetmap.commands.synth",
     "assetmap.commands.assets",

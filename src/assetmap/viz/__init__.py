@@ -1,0 +1,1 @@
+"""Visualisation of runs (rerun recordings); an optional extra: ``pip install assetmap[viz]``."""
