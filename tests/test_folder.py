@@ -137,3 +137,17 @@ def test_writer_rejects_size_mismatch(tmp_path):
     with pytest.raises(ValueError, match="size"):
         w.write(_frame(0, np.random.default_rng(0)))
     w.close()
+
+
+def test_background_writer_matches_foreground(tmp_path):
+    rng = np.random.default_rng(1)
+    frames = [_frame(i, rng) for i in range(5)]
+    for name, bg in (("fg", False), ("bg", True)):
+        with FolderSequenceWriter(tmp_path / name, K, background=bg) as w:
+            for f in frames:
+                w.write(f, instances=np.full(K.shape, 3, np.uint16))
+    a, b = FolderSource(tmp_path / "fg"), FolderSource(tmp_path / "bg")
+    assert len(a) == len(b) == 5
+    for fa, fb in zip(a, b, strict=True):
+        assert np.array_equal(fa.rgb, fb.rgb) and np.array_equal(fa.depth_m, fb.depth_m)
+    assert (b.instance_mask(4) == 3).all()

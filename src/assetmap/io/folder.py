@@ -134,6 +134,10 @@ class FolderSequenceWriter:
         source: where the data came from (dataset path, ``"synthetic"`` ...).
         depth_scale: PNG units per metre (1000 = millimetres).
         metadata: extra JSON-able information stored under ``"metadata"``.
+        background: encode and write the PNGs in a worker thread (PNG compression
+            releases the GIL, so it overlaps with the caller's next frame); ``write``
+            then returns at once and errors surface at a later ``write`` or ``close``.
+            The arrays given to ``write`` must not be modified afterwards.
     """
 
     def __init__(
@@ -144,6 +148,7 @@ class FolderSequenceWriter:
         source: str = "",
         depth_scale: float = 1000.0,
         metadata: dict[str, Any] | None = None,
+        background: bool = False,
     ) -> None:
         if not depth_scale > 0:
             raise ValueError(f"FolderSequenceWriter: depth_scale must be positive, got {depth_scale}")
@@ -160,6 +165,12 @@ class FolderSequenceWriter:
         (self.out_dir / JOURNAL).unlink(missing_ok=True)
         self._write_header(complete=False)
         self._journal = open(self.out_dir / JOURNAL, "a", encoding="utf-8")  # noqa: SIM115
+        self._pool = None
+        self._pending: list = []
+        if background:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="seq-writer")
 
     def __enter__(self) -> FolderSequenceWriter:
         return self
@@ -192,8 +203,6 @@ class FolderSequenceWriter:
             )
         i = len(self._frames)
         stem = f"{i:06d}.png"
-        _write_png(self.out_dir / "rgb" / stem, np.ascontiguousarray(frame.rgb))
-        _write_png(self.out_dir / "depth" / stem, encode_depth(frame.depth_m, self.depth_scale))
         entry: dict[str, Any] = {
             "index": i,
             "stamp": float(frame.stamp),
@@ -201,24 +210,47 @@ class FolderSequenceWriter:
             "depth": f"depth/{stem}",
             "T_world_cam": np.asarray(frame.T_world_cam, dtype=np.float64).tolist(),
         }
+        inst = None
         if instances is not None:
             inst = np.asarray(instances)
             if inst.shape != self.intrinsics.shape:
                 raise ValueError(f"{self.out_dir}: frame {i} instance mask shape {inst.shape} != {self.intrinsics.shape}")
-            _write_png(self.out_dir / "gt" / "instances" / stem, inst.astype(np.uint16))
             entry["instances"] = f"gt/instances/{stem}"
         gt = None
         if T_world_cam_gt is not None:
             gt = check_transform(T_world_cam_gt, f"frame {i}: T_world_cam_gt").tolist()
+        job = (stem, frame.rgb, frame.depth_m, inst, {**entry, "T_world_cam_gt": gt})
+        if self._pool is None:
+            self._store(*job)
         self._frames.append(entry)
         self._gt_poses.append(gt)
-        self._journal.write(json.dumps({**entry, "T_world_cam_gt": gt}) + "\n")
+        if self._pool is None:
+            return
+        # At most a few frames in flight; an error of an earlier frame is raised here.
+        while len(self._pending) >= 3:
+            self._pending.pop(0).result()
+        self._pending.append(self._pool.submit(self._store, *job))
+
+    def _store(self, stem: str, rgb: np.ndarray, depth_m: np.ndarray, inst: np.ndarray | None, line: dict) -> None:
+        """Write one frame's images, then its journal line (so listed frames are complete)."""
+        _write_png(self.out_dir / "rgb" / stem, np.ascontiguousarray(rgb))
+        _write_png(self.out_dir / "depth" / stem, encode_depth(depth_m, self.depth_scale))
+        if inst is not None:
+            _write_png(self.out_dir / "gt" / "instances" / stem, inst.astype(np.uint16))
+        self._journal.write(json.dumps(line) + "\n")
         self._journal.flush()
 
     def close(self) -> Path:
         """Write ``sequence.json`` (and ``gt/poses.json``), remove the journal; returns the folder."""
         if self._closed:
             return self.out_dir
+        if self._pool is not None:
+            try:
+                for f in self._pending:
+                    f.result()
+            finally:
+                self._pending = []
+                self._pool.shutdown(wait=True)
         self._journal.close()
         if any(p is not None for p in self._gt_poses):
             _write_gt_poses(self.out_dir / "gt" / "poses.json", self._frames, self._gt_poses)

@@ -100,7 +100,8 @@ def synthesize(
     # frames.png shows, per quarter of the sequence, the frame that sees the most objects.
     n_rows = min(4, n)
     samples: list[tuple[int, tuple]] = [(-1, ())] * n_rows
-    with FolderSequenceWriter(out_dir, K, name=f"{scene.name}_seed{config.seed}", source="synthetic", metadata=meta) as w:
+    with FolderSequenceWriter(out_dir, K, name=f"{scene.name}_seed{config.seed}", source="synthetic", metadata=meta,
+                              background=True) as w:
         for i in range(n):
             T_gt = traj.T_world_cam[i]
             r = renderer.render(T_gt)

@@ -146,11 +146,6 @@ class _Grid:
         i, j = np.unravel_index(cell, self.shape)
         return np.array([self.xs[i], self.ys[j]])
 
-    def cell_of(self, xy: np.ndarray) -> int:
-        i = int(np.clip((xy[0] - self.origin[0]) / self.res, 0, self.shape[0] - 1))
-        j = int(np.clip((xy[1] - self.origin[1]) / self.res, 0, self.shape[1] - 1))
-        return int(np.ravel_multi_index((i, j), self.shape))
-
     def clearance_at(self, xy: np.ndarray) -> np.ndarray:
         """(N,) clearance of points (bilinear on the grid), metres."""
         fx = (xy[:, 0] - self.origin[0]) / self.res - 0.5
