@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 import pytest
+from shapely.geometry import Point
 
 from assetmap.synth.scenes import SCENE_KINDS, SceneConfig, make_scene
 
@@ -58,7 +59,7 @@ def test_doors_face_into_the_room_and_glass_is_marked(scene):
     for d in doors:
         front = d.box.R_world_box[:2, 0]
         probe = d.box.center[:2] + 0.3 * front
-        assert scene.floorplan.contains(type(d.footprint.centroid)(probe))
+        assert scene.floorplan.contains(Point(probe))
         assert d.glass.any() == bool(d.params["glass"])
 
 
