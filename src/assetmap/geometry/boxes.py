@@ -81,7 +81,8 @@ class OrientedBox:
 
     @property
     def volume(self) -> float:
-        return float(np.prod(self.size))
+        sx, sy, sz = self.size
+        return float(sx * sy * sz)
 
     @property
     def is_upright(self) -> bool:
@@ -129,8 +130,7 @@ def _footprint(box: OrientedBox) -> np.ndarray:
     ey = box.R_world_box[:2, 1] * box.size[1] / 2
     c = box.center[:2]
     poly = np.array([c - ex - ey, c + ex - ey, c + ex + ey, c - ex + ey])
-    x, y = poly[:, 0], poly[:, 1]
-    signed = np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))
+    signed = _polygon_signed_area2(poly)
     return poly if signed >= 0 else poly[::-1]
 
 
@@ -145,8 +145,8 @@ def _clip_polygon(subject: np.ndarray, clip: np.ndarray) -> np.ndarray:
         edge = b - a
         rel = output - a
         side = edge[0] * rel[:, 1] - edge[1] * rel[:, 0]  # >= 0: inside (left of edge)
-        nxt = np.roll(output, -1, axis=0)
-        side_nxt = np.roll(side, -1)
+        nxt = np.concatenate([output[1:], output[:1]])
+        side_nxt = np.concatenate([side[1:], side[:1]])
         pts = []
         for p, q, sp, sq in zip(output, nxt, side, side_nxt, strict=True):
             if sp >= 0:
@@ -158,11 +158,17 @@ def _clip_polygon(subject: np.ndarray, clip: np.ndarray) -> np.ndarray:
     return output
 
 
+def _polygon_signed_area2(poly: np.ndarray) -> float:
+    x, y = poly[:, 0], poly[:, 1]
+    return float(np.dot(x, np.concatenate([y[1:], y[:1]])) - np.dot(y, np.concatenate([x[1:], x[:1]])))
+
+
 def _polygon_area(poly: np.ndarray) -> float:
     if len(poly) < 3:
         return 0.0
     x, y = poly[:, 0], poly[:, 1]
-    return float(0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+    xn, yn = np.concatenate([x[1:], x[:1]]), np.concatenate([y[1:], y[:1]])
+    return float(0.5 * abs(np.dot(x, yn) - np.dot(y, xn)))
 
 
 def _halfspaces(box: OrientedBox) -> np.ndarray:

@@ -79,17 +79,39 @@ class ReconcileResult:
     dropped: dict[int, str]  # cand_id -> reason
 
 
-def _duplicates(a: Candidate, b: Candidate, cfg: ReconcileConfig) -> bool:
-    """Two hypotheses of the same object: boxes overlapping a lot, or centres close
-    with similar volumes (a small object next to a large one is not its duplicate)."""
-    ratio = min(a.box.volume, b.box.volume) / max(a.box.volume, b.box.volume, 1e-9)
-    if ratio > 0.4 and np.linalg.norm(a.box.center - b.box.center) < cfg.nms_radius_m:
-        return True
-    return iou3d(a.box, b.box) >= cfg.nms_iou
-
-
-def _covers(large: Candidate, small: Candidate) -> bool:
-    return small.box.volume < 0.6 * large.box.volume and bool(large.box.contains(small.box.center[None])[0])
+def _pair_relations(pool: list[Candidate], cfg: ReconcileConfig) -> tuple[list[set[int]], list[list[int]]]:
+    """For every candidate, the indices of its duplicates (boxes overlapping by
+    ``nms_iou``, or centres within ``nms_radius_m`` with similar volumes: a small object
+    next to a large one is not its duplicate) and of the smaller candidates whose centres
+    lie inside its box. Vectorised over the k-d tree's near pairs; exact box tests only
+    where the cheap bounds say they may hold."""
+    n = len(pool)
+    dups: list[set[int]] = [set() for _ in range(n)]
+    covers: list[list[int]] = [[] for _ in range(n)]
+    centres = np.array([c.box.center for c in pool])
+    radii = np.array([float(np.linalg.norm(c.box.size)) / 2 for c in pool])
+    pairs = cKDTree(centres).query_pairs(r=2 * float(radii.max()) + cfg.nms_radius_m, output_type="ndarray")
+    if len(pairs) == 0:
+        return dups, covers
+    a, b = pairs[:, 0], pairs[:, 1]
+    dist = np.linalg.norm(centres[a] - centres[b], axis=1)
+    near = dist < np.maximum(radii[a] + radii[b], cfg.nms_radius_m)
+    a, b, dist = a[near], b[near], dist[near]
+    vol = np.array([c.box.volume for c in pool])
+    corners = np.array([c.box.corners() for c in pool])
+    lo, hi = corners.min(1), corners.max(1)
+    ratio = np.minimum(vol[a], vol[b]) / np.maximum(np.maximum(vol[a], vol[b]), 1e-9)
+    close = (ratio > 0.4) & (dist < cfg.nms_radius_m)
+    touching = np.all(lo[a] <= hi[b], axis=1) & np.all(lo[b] <= hi[a], axis=1)
+    for i, j, is_close, touch in zip(a.tolist(), b.tolist(), close.tolist(), touching.tolist(), strict=True):
+        if is_close or (touch and iou3d(pool[i].box, pool[j].box) >= cfg.nms_iou):
+            dups[i].add(j)
+            dups[j].add(i)
+        if cfg.contain_centroid and touch:
+            for big, small in ((i, j), (j, i)):
+                if vol[small] < 0.6 * vol[big] and pool[big].box.contains(centres[small][None])[0]:
+                    covers[big].append(small)
+    return dups, covers
 
 
 def reconcile(candidates: list[Candidate], config: ReconcileConfig) -> ReconcileResult:
@@ -111,10 +133,7 @@ def reconcile(candidates: list[Candidate], config: ReconcileConfig) -> Reconcile
             pool.append(c)
     if not pool:
         return ReconcileResult([], dropped)
-    centres = np.array([c.box.center for c in pool])
-    radii = np.array([np.linalg.norm(c.box.size) / 2 for c in pool])
-    reach = float(radii.max()) * 2 + config.nms_radius_m
-    neighbours = cKDTree(centres).query_ball_point(centres, r=reach)
+    dups, covers = _pair_relations(pool, config)
     order = sorted(range(len(pool)), key=lambda i: (-pool[i].score, pool[i].cand_id))
     state = dict.fromkeys(range(len(pool)), "open")  # open / kept / dropped
 
@@ -125,9 +144,8 @@ def reconcile(candidates: list[Candidate], config: ReconcileConfig) -> Reconcile
     for i in order:
         if state[i] != "open":
             continue
-        near = [j for j in neighbours[i] if j != i and state[j] != "dropped"]
-        covered = [j for j in near if config.contain_centroid and _covers(pool[i], pool[j])]
-        group = _disjoint_group(covered, pool, config)
+        covered = [j for j in covers[i] if state[j] != "dropped"]
+        group = _disjoint_group(covered, pool, dups)
         if len(group) >= 2 and sum(pool[j].score for j in group) > config.group_margin * pool[i].score:
             drop(i, f"replaced by {len(group)} smaller objects")
             for j in group:
@@ -137,8 +155,8 @@ def reconcile(candidates: list[Candidate], config: ReconcileConfig) -> Reconcile
                     drop(j, "covered by the objects replacing a larger one")
             continue
         state[i] = "kept"
-        for j in near:
-            if state[j] == "open" and _duplicates(pool[i], pool[j], config):
+        for j in sorted(dups[i]):
+            if state[j] == "open":
                 drop(j, f"duplicate of candidate {pool[i].cand_id}")
         if len(group) >= 2:
             for j in covered:
@@ -148,10 +166,10 @@ def reconcile(candidates: list[Candidate], config: ReconcileConfig) -> Reconcile
     return ReconcileResult(kept, dropped)
 
 
-def _disjoint_group(indices: list[int], pool: list[Candidate], cfg: ReconcileConfig) -> list[int]:
-    """Greedy best-first set of candidates that are not in one cluster with each other."""
+def _disjoint_group(indices: list[int], pool: list[Candidate], dups: list[set[int]]) -> list[int]:
+    """Greedy best-first set of candidates none of which duplicates another."""
     group: list[int] = []
     for j in sorted(indices, key=lambda j: (-pool[j].score, pool[j].cand_id)):
-        if all(not _duplicates(pool[j], pool[k], cfg) for k in group):
+        if not any(k in dups[j] for k in group):
             group.append(j)
     return group

@@ -170,14 +170,17 @@ class SlotTracker:
         """Slots sharing at least ``min_overlap`` of the detection's coarse voxels, best first."""
         lo, hi = pts.min(0), pts.max(0)
         margin = self.config.assoc_voxel_m
+        if not self.slots:
+            return []
+        ids = np.fromiter(self.slots.keys(), dtype=np.int64, count=len(self.slots))
+        bounds = np.array([np.concatenate([s.lo, s.hi]) for s in self.slots.values()])
+        near = np.all(bounds[:, :3] <= hi + margin, axis=1) & np.all(bounds[:, 3:] >= lo - margin, axis=1)
         hits = []
-        for s in self.slots.values():
-            if np.any(s.lo > hi + margin) or np.any(s.hi < lo - margin):
-                continue
-            shared = np.count_nonzero(np.isin(coarse, s.coarse, assume_unique=True))
+        for sid in ids[near].tolist():
+            shared = np.count_nonzero(np.isin(coarse, self.slots[sid].coarse, assume_unique=True))
             ratio = shared / len(coarse)
             if ratio >= self.config.min_overlap:
-                hits.append((s.slot_id, ratio))
+                hits.append((sid, ratio))
         hits.sort(key=lambda h: (-h[1], h[0]))
         return hits
 
