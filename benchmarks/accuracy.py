@@ -1,9 +1,11 @@
 """Accuracy benchmark: the synthetic scenes x seeds, tables laid out like the paper's.
 
 For every scene and seed: synthesise the sequence (cached), map it with the embedded
-default, evaluate against ground truth; then mean +- std over seeds per scene, and the
-ablations (without retrieval re-ranking, without reconciliation, without settling,
-with the ground-truth segmentation oracle) on the scenes given to --ablation-scenes.
+default, evaluate against ground truth; then mean +- std over seeds per scene. The main
+rows use the ground-truth camera poses (a localised robot, as the seed paper assumes);
+the "odometry drift" rows map the same frames with the drifting odometry the synthetic
+sensor records. Ablations (without retrieval re-ranking, without reconciliation, without
+settling, with the ground-truth segmentation oracle) run on --ablation-scenes.
 
     .venv/bin/python benchmarks/accuracy.py [--scenes small_office hallway lounge]
         [--seeds 0 1 2] [--stride 1] [--ablation-scenes small_office] [--quick]
@@ -45,7 +47,7 @@ def variant_config(name: str) -> MapperConfig:
         cfg.reconcile.enabled = False
     elif name == "no settling":
         cfg.settle = None
-    elif name not in ("full", "oracle segmenter"):
+    elif name not in ("full", "odometry drift", "oracle segmenter"):
         raise ValueError(f"unknown variant {name!r}")
     return cfg
 
@@ -71,7 +73,8 @@ def run_one(library: AssetLibrary, seq: Path, variant: str, stride: int) -> tupl
     out = CACHE / "runs" / variant.replace(" ", "_") / f"{seq.name}_s{stride}"
     mapper = Mapper(cfg, library, segmenter=segmenter)
     t = time.perf_counter()
-    result = run_sequence(FolderSource(seq, stride=stride), library, cfg, out, mapper=mapper)
+    poses = "recorded" if variant == "odometry drift" else "ground_truth"
+    result = run_sequence(FolderSource(seq, stride=stride, poses=poses), library, cfg, out, mapper=mapper)
     wall = time.perf_counter() - t
     physics = result.scene.metadata.get("settling") or None
     ev, _, _ = evaluate_map(result.scene, seq)
@@ -99,7 +102,7 @@ def main() -> None:
 
     runs: dict[str, dict[str, list]] = {}
     infos: dict[str, dict[str, list]] = {}
-    plan = [(s, "full") for s in args.scenes]
+    plan = [(s, v) for v in ("full", "odometry drift") for s in args.scenes]
     plan += [(s, v) for s in args.ablation_scenes
              for v in ("no re-ranking", "no reconciliation", "no settling", "oracle segmenter")]
     for scene, variant in plan:
@@ -118,7 +121,7 @@ def main() -> None:
     for variant, by_scene in runs.items():
         for scene, ds in by_scene.items():
             agg = aggregate(ds)
-            label = "assetmap" if variant == "full" else f"assetmap, {variant}"
+            label = "assetmap (localised)" if variant == "full" else f"assetmap, {variant}"
             rows.append((scene, f"{label} ({len(ds)} seeds)", agg))
             summary.setdefault(variant, {})[scene] = {"runs": infos[variant][scene], "aggregate": agg.to_dict()
                                                       if hasattr(agg, "to_dict") else dataclasses.asdict(agg)}

@@ -1,6 +1,7 @@
 """End to end on the three synthetic scenes (default seeds): the map finds the objects.
 
-Synthesise -> map with the embedded default (every second frame) -> evaluate. Recall and
+Synthesise -> map with the embedded default (every second frame, ground-truth poses:
+a localised robot, as the seed paper assumes) -> evaluate. Recall and
 precision count a prediction as correct when it overlaps a ground-truth object of its
 class with 3D IoU >= 0.25 (doors padded by 0.5 m, as the metric suite does). The
 thresholds sit below what `benchmarks/accuracy.py` measures (results/accuracy.md), so
@@ -29,7 +30,7 @@ THRESHOLDS = {
 @pytest.mark.parametrize("scene", sorted(THRESHOLDS))
 def test_map_finds_the_objects(scene, library, synth_sequence, tmp_path):
     seq = synth_sequence(scene, seed=0)
-    result = run_sequence(FolderSource(seq, stride=2), library, MapperConfig(), tmp_path)
+    result = run_sequence(FolderSource(seq, stride=2, poses="ground_truth"), library, MapperConfig(), tmp_path)
     ev, _, _ = evaluate_map(result.scene, seq, config=EvalConfig(tau=0.25))
     recall, precision = ev.osr_relaxed, ev.osp_relaxed
     min_recall, min_precision = THRESHOLDS[scene]

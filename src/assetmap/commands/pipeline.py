@@ -35,6 +35,8 @@ class Run:
     """Continue a killed run from OUT/checkpoint.json (same config gives the same map)."""
     no_settle: bool = False
     """Skip physics settling."""
+    poses: Literal["recorded", "ground_truth"] = "recorded"
+    """Sequence folders only: map with the recorded poses (odometry) or with gt/poses.json."""
 
     def run(self) -> int:
         from assetmap.config import preset
@@ -43,13 +45,13 @@ class Run:
         if self.no_settle:
             cfg.settle = None
         result = run_with_progress(self.sequence, self.assets, self.out, cfg, self.format, self.stride,
-                                   self.max_frames, self.resume)
+                                   self.max_frames, self.resume, self.poses)
         _print_run_summary(result)
         return 0
 
 
 def run_with_progress(sequence: Path, assets: Path, out: Path, cfg, fmt: str = "auto", stride: int = 1,
-                      max_frames: int | None = None, resume: bool = False):
+                      max_frames: int | None = None, resume: bool = False, poses: str = "recorded"):
     """Open the source and library, then run the pipeline with a rich progress bar."""
     from rich.progress import TextColumn
 
@@ -60,7 +62,14 @@ def run_with_progress(sequence: Path, assets: Path, out: Path, cfg, fmt: str = "
     from assetmap.pipeline import run_sequence
     from assetmap.retrieval.index import Retriever
 
-    source = open_source(sequence, format=fmt, stride=stride, max_frames=max_frames)
+    if poses == "recorded":
+        source = open_source(sequence, format=fmt, stride=stride, max_frames=max_frames)
+    else:
+        from assetmap.io.folder import FolderSource
+
+        if fmt not in ("auto", "folder"):
+            raise ValueError(f"--poses {poses} needs a sequence folder, not --format {fmt}")
+        source = FolderSource(sequence, stride=stride, max_frames=max_frames, poses=poses)
     library = AssetLibrary.load(assets)
     with console.status(f"loading the retrieval index of {len(library)} assets (built once, then cached)"):
         retriever = Retriever.for_library(library, config=cfg.retrieval.index)

@@ -341,9 +341,13 @@ class FolderSource:
         path: the sequence folder (or its ``sequence.json``).
         stride: take every ``stride``-th frame.
         max_frames: stop after this many frames (after the stride).
+        poses: ``"recorded"`` (the poses in sequence.json: odometry, for synthetic
+            sequences with drift) or ``"ground_truth"`` (``gt/poses.json``: a perfectly
+            localised robot, the seed paper's assumption).
     """
 
-    def __init__(self, path: str | Path, stride: int = 1, max_frames: int | None = None) -> None:
+    def __init__(self, path: str | Path, stride: int = 1, max_frames: int | None = None,
+                 poses: str = "recorded") -> None:
         path = Path(path)
         if path.name == "sequence.json":
             path = path.parent
@@ -380,6 +384,9 @@ class FolderSource:
         for k, f in enumerate(frames):
             if not isinstance(f, dict) or not {"rgb", "depth", "T_world_cam"} <= f.keys():
                 raise ValueError(f"{meta_path}: frame entry {k} needs 'rgb', 'depth' and 'T_world_cam'")
+        if poses not in ("recorded", "ground_truth"):
+            raise ValueError(f"{path}: poses must be 'recorded' or 'ground_truth', got {poses!r}")
+        self._gt_poses = load_gt_poses(path) if poses == "ground_truth" else None
         self._all_frames = frames
         selected = frames[:: int(stride)]
         if max_frames is not None:
@@ -434,6 +441,10 @@ class FolderSource:
             T = np.asarray(entry["T_world_cam"], dtype=np.float64)
         except (TypeError, ValueError):
             raise ValueError(f"{where}: T_world_cam is not a 4x4 matrix of numbers") from None
+        if self._gt_poses is not None:
+            if index >= len(self._gt_poses):
+                raise ValueError(f"{where}: gt/poses.json has no pose for frame {index}")
+            T = self._gt_poses[index]
         return Frame(
             index=index,
             stamp=float(entry.get("stamp", index)),
