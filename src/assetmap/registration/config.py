@@ -24,7 +24,7 @@ class RegistrationConfig:
     (benchmarks/registration.py)."""
     fgr_max_correspondence: float = 0.5
     """FGR maximum correspondence distance, in FPFH voxels (the paper's 0.5)."""
-    n_yaw_starts: int = 8
+    n_yaw_starts: int = 6
     """Uniform yaw starts in addition to FGR's (the paper used 4)."""
     icp_iterations: int = 45
     """Total yaw-only point-to-point ICP iterations of a refined start."""
@@ -36,6 +36,10 @@ class RegistrationConfig:
     """Correspondence distances of the coarse iterations (evenly split), metres."""
     coarse_reference_m: float = 1.0
     """Assets with a wider footprint diagonal get coarse distances scaled by diagonal / this."""
+    icp_metric: str = "point_to_plane"
+    """``point_to_plane`` (on the asset's normals, plus a small point term) or ``point_to_point``."""
+    plane_point_weight: float = 0.1
+    """Weight of the point-to-point term in point-to-plane ICP."""
     icp_distance_m: float = 0.03
     """Correspondence distance of the refining ICP iterations (the paper's 3 cm), metres."""
     reverse_weight: float = 0.5
@@ -82,6 +86,8 @@ class RegistrationConfig:
             raise ValueError("RegistrationConfig: need at least one yaw start (n_yaw_starts >= 1 or use_fgr)")
         if any(s <= 0 for s in self.scales):
             raise ValueError(f"RegistrationConfig.scales must be positive, got {self.scales}")
+        if self.icp_metric not in ("point_to_plane", "point_to_point"):
+            raise ValueError(f"RegistrationConfig.icp_metric must be point_to_plane or point_to_point, got {self.icp_metric!r}")
         if not 0 <= self.min_fitness <= 1:
             raise ValueError(f"RegistrationConfig.min_fitness must be in [0, 1], got {self.min_fitness}")
 

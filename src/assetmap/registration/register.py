@@ -9,11 +9,14 @@ yaw; z is the floor height, optionally solved too) and an optional uniform scale
    that faces the slot's cameras (a partial view's centroid is biased to the camera).
 2. **Coarse ICP** from every start on a subsample of the slot, with shrinking
    correspondence distances; the best ``refine_top`` go on.
-3. **Fine ICP**: yaw-only point-to-point ICP: slot points are matched to their nearest
-   asset sample (k-d tree in the asset frame, within ``icp_distance_m``) and the yaw and
-   translation solved in closed form (2D Procrustes). Matching goes slot -> asset, so a
-   partial observation only has to lie on the asset's surface: it is never pulled
-   toward the parts of the asset that were not seen.
+3. **Fine ICP**: yaw-only ICP: slot points are matched to their nearest asset sample
+   (in the asset frame, within ``icp_distance_m``), plus visible asset samples to their
+   nearest slot point (``reverse_weight``); the yaw and translation are solved by one
+   Gauss-Newton step of point-to-plane on the asset's normals with a small point term
+   (default; on the procedural library it converged where point-to-point stalled on large
+   flat faces), or in closed form (2D Procrustes) for ``icp_metric="point_to_point"``.
+   Forward matching slot -> asset means a partial observation only has to lie on the
+   asset's surface: it is not pulled toward parts of the asset that were not seen.
 4. **Score** each refined fit and keep the best:
    ``score = fitness * (1 - (rmse / inlier_m) ** 2) * coverage ** coverage_exponent``
    (the first two factors are the mean over slot points of ``max(0, 1 - (d / inlier_m) ** 2)``) where *fitness* is the fraction of slot points within ``inlier_m`` of the asset
@@ -231,7 +234,8 @@ def _to_asset(P: np.ndarray, yaw: float, t: np.ndarray, scale: float) -> np.ndar
 def _icp(P: np.ndarray, model: AssetModel, yaw: float, t: np.ndarray, scale: float,
          distances: Sequence[float], fit_z: bool, slot: SlotCloud | None = None,
          config: RegistrationConfig | None = None, exact_last: int = 0) -> tuple[float, np.ndarray]:
-    """Yaw-only point-to-point ICP (closed-form weighted 2D Procrustes per iteration).
+    """Yaw-only ICP: point-to-point (closed-form weighted 2D Procrustes) or point-to-plane
+    (one Gauss-Newton step per iteration on the asset's normals, plus a small point term).
 
     Pairs are slot point -> nearest asset sample; when ``slot`` has cameras, also
     asset samples the cameras would see -> nearest slot point (weight
@@ -242,7 +246,8 @@ def _icp(P: np.ndarray, model: AssetModel, yaw: float, t: np.ndarray, scale: flo
     """
     t = np.asarray(t, dtype=np.float64).copy()
     reverse = slot is not None and config is not None and config.reverse_weight > 0 and len(slot.cams) > 0
-    vis_pts = None
+    plane = config is not None and config.icp_metric == "point_to_plane" and bool(np.any(model.normals))
+    vis_sel = None
     for it, d_max in enumerate(distances):
         q = _to_asset(P, yaw, t, scale)
         if it >= len(distances) - exact_last:
@@ -253,41 +258,81 @@ def _icp(P: np.ndarray, model: AssetModel, yaw: float, t: np.ndarray, scale: flo
         n_fwd = int(ok.sum())
         if n_fwd < 3:
             break
-        M = model.points[idx[ok]] * scale
+        mi = idx[ok]
+        M = model.points[mi] * scale
+        N = model.normals[mi] if plane else None
         Pk = P[ok]
+        w = np.ones(n_fwd)
         c, s = np.cos(yaw), np.sin(yaw)
+        R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
         if reverse:
-            R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-            if vis_pts is None or it % 3 == 0:
-                vis = _facing(slot, model, R, t, scale, config)
+            if vis_sel is None or it % 3 == 0:
                 # At most half as many reverse pairs as forward ones (their query is the costly one).
-                vis_pts = model.sub_points[vis][: max(len(P) // 2, 20)] * scale
-            if len(vis_pts):
-                dr, ir = slot.tree.query(vis_pts @ R.T + t, distance_upper_bound=d_max)
+                vis_sel = np.flatnonzero(_facing(slot, model, R, t, scale, config))[: max(len(P) // 2, 20)]
+            if len(vis_sel):
+                vp = model.sub_points[vis_sel] * scale
+                dr, ir = slot.tree.query(vp @ R.T + t, distance_upper_bound=d_max)
                 okr = dr < np.inf
                 n_rev = int(okr.sum())
                 if n_rev:
-                    wr = config.reverse_weight * n_fwd / n_rev
-                    M = np.concatenate([M, vis_pts[okr]])
+                    M = np.concatenate([M, vp[okr]])
                     Pk = np.concatenate([Pk, slot.dense[ir[okr]]])
-                    w = np.concatenate([np.ones(n_fwd), np.full(n_rev, wr)])
-                    w /= w.sum()
-                    mc, pc = w @ M, w @ Pk
-                    A, B = M[:, :2] - mc[:2], Pk[:, :2] - pc[:2]
-                    num = float(w @ (B[:, 1] * A[:, 0] - B[:, 0] * A[:, 1]))
-                    den = float(w @ (B[:, 0] * A[:, 0] + B[:, 1] * A[:, 1]))
-                    yaw, t, done = _update(yaw, t, num, den, mc, pc, fit_z)
-                    if done:
-                        break
-                    continue
-        mc, pc = M.mean(axis=0), Pk.mean(axis=0)
-        A, B = M[:, :2] - mc[:2], Pk[:, :2] - pc[:2]
-        num = float(np.sum(B[:, 1] * A[:, 0] - B[:, 0] * A[:, 1]))
-        den = float(np.sum(B[:, 0] * A[:, 0] + B[:, 1] * A[:, 1]))
-        yaw, t, done = _update(yaw, t, num, den, mc, pc, fit_z)
+                    if plane:
+                        N = np.concatenate([N, model.sub_normals[vis_sel][okr]])
+                    w = np.concatenate([w, np.full(n_rev, config.reverse_weight * n_fwd / n_rev)])
+        if plane:
+            yaw, t, done = _plane_step(yaw, t, R, M, N, Pk, w, fit_z, config.plane_point_weight)
+        else:
+            w = w / w.sum()
+            mc, pc = w @ M, w @ Pk
+            A, B = M[:, :2] - mc[:2], Pk[:, :2] - pc[:2]
+            num = float(w @ (B[:, 1] * A[:, 0] - B[:, 0] * A[:, 1]))
+            den = float(w @ (B[:, 0] * A[:, 0] + B[:, 1] * A[:, 1]))
+            yaw, t, done = _update(yaw, t, num, den, mc, pc, fit_z)
         if done:
             break
     return yaw, t
+
+
+def _plane_step(yaw: float, t: np.ndarray, R: np.ndarray, M: np.ndarray, N: np.ndarray, Pk: np.ndarray,
+                w: np.ndarray, fit_z: bool, point_weight: float) -> tuple[float, np.ndarray, bool]:
+    """One weighted Gauss-Newton step of yaw-only point-to-plane ICP.
+
+    Residuals: n_i . (R m_i + t - p_i) for every pair (asset normal n_i), plus
+    ``sqrt(point_weight)`` times the horizontal point-to-point residual, which keeps
+    directions no plane constrains (a view of a single face) from drifting.
+    Unknowns: (d yaw, d tx, d ty[, d tz]).
+    """
+    Mw = M @ R.T + t
+    Nw = N @ R.T
+    rel = Mw - t  # rotation arm
+    dM = np.stack([-rel[:, 1], rel[:, 0]], axis=1)  # d(Mw_xy)/d yaw
+    diff = Mw - Pk
+    k = 4 if fit_z else 3
+    J1 = np.zeros((len(M), k))
+    J1[:, 0] = Nw[:, 0] * dM[:, 0] + Nw[:, 1] * dM[:, 1]
+    J1[:, 1], J1[:, 2] = Nw[:, 0], Nw[:, 1]
+    if fit_z:
+        J1[:, 3] = Nw[:, 2]
+    r1 = np.einsum("ij,ij->i", Nw, diff)
+    sw = np.sqrt(point_weight)
+    Jx = np.zeros((len(M), k))
+    Jy = np.zeros((len(M), k))
+    Jx[:, 0], Jx[:, 1] = sw * dM[:, 0], sw
+    Jy[:, 0], Jy[:, 2] = sw * dM[:, 1], sw
+    J = np.concatenate([J1, Jx, Jy])
+    r = np.concatenate([r1, sw * diff[:, 0], sw * diff[:, 1]])
+    ww = np.concatenate([w, w, w])
+    H = (J * ww[:, None]).T @ J + 1e-9 * np.eye(k)
+    g = (J * ww[:, None]).T @ r
+    delta = -np.linalg.solve(H, g)
+    new_yaw = float(yaw + delta[0])
+    new_t = t.copy()
+    new_t[0] += delta[1]
+    new_t[1] += delta[2]
+    if fit_z:
+        new_t[2] += delta[3]
+    return new_yaw, new_t, bool(abs(delta[0]) < 2e-4 and np.linalg.norm(delta[1:]) < 2e-4)
 
 
 def _update(yaw: float, t: np.ndarray, num: float, den: float, mc: np.ndarray, pc: np.ndarray,
