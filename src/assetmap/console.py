@@ -28,7 +28,7 @@ def setup_logging(level: str | None = None) -> None:
         handlers=[RichHandler(console=console, show_path=False, rich_tracebacks=True)],
         force=True,
     )
-    for noisy in ("trimesh", "PIL", "matplotlib"):
+    for noisy in ("trimesh", "PIL", "matplotlib", "faiss", "faiss.loader"):
         logging.getLogger(noisy).setLevel(logging.WARNING)
 
 
