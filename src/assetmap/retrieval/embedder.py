@@ -70,7 +70,7 @@ class GeometricEmbedderConfig:
     """Bins of the height profile (histogram of z)."""
     extent_max_m: float = 2.6
     """Largest extent the extent encoding resolves, metres."""
-    extent_sigma_m: float = 0.06
+    extent_sigma_m: float = 0.08
     """Width of the Gaussian bumps that encode each extent (sets how fast similarity falls), metres."""
     grid_height_bins: int = 8
     """Height bins of the height x radius occupancy grid."""
@@ -94,8 +94,8 @@ class GeometricEmbedderConfig:
     """Weight of the D2 distance histogram."""
     w_pca: float = 0.3
     """Weight of the PCA eigenvalue ratios."""
-    w_color: float = 0.25
-    """Weight of the colour histogram."""
+    w_color: float = 0.75
+    """Weight of the colour histogram (hue is fairly robust to shading; tuned on the procedural library)."""
     seed: int = 0
     """Seed of the D2 pair sampler."""
 
