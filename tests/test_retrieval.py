@@ -130,3 +130,20 @@ def test_bad_input_gives_clear_errors(tmp_path, retriever):
         AssetIndex.load_or_build(ToyLibrary(tmp_path, []), emb)
     with pytest.raises(ValueError, match="clip"):
         make_embedder("clip")
+
+
+def test_index_cli_builds_then_reuses_and_reports(tmp_path):
+    from assetmap.assets.library import AssetLibrary
+    from assetmap.cli import main
+
+    lib = AssetLibrary.create(tmp_path / "lib")
+    lib.add_mesh("chair_x", toy_mesh("chair", {}), "chair", "chair", {}, source="test", save=False)
+    lib.add_mesh("table_x", toy_mesh("table", {}), "table", "table", {}, source="test", save=False)
+    lib.save()
+    assert main(["index", "build", str(lib.root)]) == 0
+    faiss_path, json_path = AssetIndex.paths(lib.root, "geometric")
+    stamp = faiss_path.stat().st_mtime_ns
+    assert main(["index", "build", str(lib.root)]) == 0
+    assert faiss_path.stat().st_mtime_ns == stamp  # fresh: reused
+    assert main(["index", "info", str(lib.root)]) == 0
+    assert main(["index", "build", str(tmp_path / "missing")]) == 2  # clear error, not a traceback
