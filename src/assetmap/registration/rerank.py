@@ -118,7 +118,8 @@ def explain(slot: Slot, library, retriever, config: RegistrationConfig | None = 
 
     Fit the best candidate; remove the slot points it explains (within ``inlier_m``);
     while the unexplained remainder is large (fraction and size of its largest
-    connected cluster), retrieve and fit again on that cluster. Returns the accepted
+    connected cluster), retrieve and fit again on that cluster. Retrieval measures heights
+    from ``config.floor_z`` (the same floor the registration stands assets on). Returns the accepted
     registrations in the order they were fitted (may be empty). Reconciliation
     chooses between one large asset and several small ones.
     """
@@ -134,7 +135,8 @@ def explain(slot: Slot, library, retriever, config: RegistrationConfig | None = 
     out: list[Registration] = []
     while len(out) < ec.max_objects and len(remaining) >= MIN_SLOT_POINTS:
         sub_pts = pts[remaining]
-        matches = _candidates(retriever, sub_pts, None if cols is None else cols[remaining], ec, category)
+        matches = _candidates(retriever, sub_pts, None if cols is None else cols[remaining], ec, category,
+                              config.floor_z)
         if not matches:
             break
         ranked = rank_candidates(slot, matches, library, config, rng, cache, points_world=sub_pts)
@@ -154,12 +156,15 @@ def explain(slot: Slot, library, retriever, config: RegistrationConfig | None = 
     return out
 
 
-def _candidates(retriever, points, colors, ec: ExplainConfig, category: str | None) -> list[AssetMatch]:
-    matches = retriever.query_points(points, colors, k=ec.k, category=category)
+def _candidates(retriever, points, colors, ec: ExplainConfig, category: str | None,
+                floor_z: float | None) -> list[AssetMatch]:
+    """Top-k, plus the best few of every category (so a mixed slot gets each kind tried);
+    heights measured from the registration's floor."""
+    matches = retriever.query_points(points, colors, k=ec.k, category=category, floor_z=floor_z)
     seen = {m.asset_id for m in matches}
     if category is None and ec.per_category_k > 0:
         for cat in sorted(retriever.index.categories_set):
-            for m in retriever.query_points(points, colors, k=ec.per_category_k, category=cat):
+            for m in retriever.query_points(points, colors, k=ec.per_category_k, category=cat, floor_z=floor_z):
                 if m.asset_id not in seen:
                     seen.add(m.asset_id)
                     matches.append(AssetMatch(m.asset_id, m.score, len(matches)))

@@ -32,6 +32,8 @@ log = logging.getLogger(__name__)
 
 INDEX_SCHEMA = "assetmap.index/1"
 
+_UNSET = object()  # "use the retriever's own floor height"
+
 __all__ = ["INDEX_SCHEMA", "AssetIndex", "IndexConfig", "LibraryLike", "Retriever", "catalog_hash"]
 
 
@@ -351,13 +353,19 @@ class Retriever:
         embedder = embedder or make_embedder()
         return cls(AssetIndex.load_or_build(library, embedder, config, rebuild), embedder, floor_z)
 
-    def query(self, slot: Slot, k: int = 5, category: str | None = None) -> list[AssetMatch]:
-        """Top-``k`` assets for a slot, best first; ``category`` filters by asset category."""
+    def query(self, slot: Slot, k: int = 5, category: str | None = None,
+              floor_z: float | None | object = _UNSET) -> list[AssetMatch]:
+        """Top-``k`` assets for a slot, best first; ``category`` filters by asset category.
+
+        ``floor_z`` overrides the retriever's floor height for this query.
+        """
         if slot.n_points < 3:
             raise ValueError(f"slot {slot.slot_id}: needs at least 3 points to retrieve, has {slot.n_points}")
-        return self.index.search(self.embedder.embed_slot(slot, self.floor_z), k, category)
+        z = self.floor_z if floor_z is _UNSET else floor_z
+        return self.index.search(self.embedder.embed_slot(slot, z), k, category)
 
     def query_points(self, points: np.ndarray, colors: np.ndarray | None = None, k: int = 5,
-                     category: str | None = None) -> list[AssetMatch]:
+                     category: str | None = None, floor_z: float | None | object = _UNSET) -> list[AssetMatch]:
         """Like :meth:`query` for bare (N, 3) world points (and (N, 3) uint8 colours)."""
-        return self.index.search(self.embedder.embed_points(points, colors, self.floor_z), k, category)
+        z = self.floor_z if floor_z is _UNSET else floor_z
+        return self.index.search(self.embedder.embed_points(points, colors, z), k, category)
