@@ -136,3 +136,25 @@ def test_bad_input_gives_clear_errors(tmp_path):
     slot = Slot(2, np.zeros((3, 3), np.float32), np.zeros((3, 3), np.uint8))
     with pytest.raises(ValueError, match="too few points"):
         explain(slot, lib, None)
+
+
+@pytest.mark.slow
+def test_registration_across_the_procedural_library(library_dir):
+    from assetmap.assets.library import AssetLibrary
+    from assetmap.registration import ModelCache
+
+    lib = AssetLibrary.load(library_dir)
+    cfg = RegistrationConfig()
+    cache = ModelCache(lib, cfg)
+    rng = np.random.default_rng(0)
+    correct = []
+    for a in lib:
+        yaw = rng.uniform(-np.pi, np.pi)
+        t = np.array([rng.uniform(-3, 3), rng.uniform(-3, 3), 0.0])
+        points, _, views = observe(lib.mesh(a.asset_id), yaw_transform(yaw, t), rng, n_views=2)
+        model = cache.get(a.asset_id)
+        reg = register(points, model, cfg, np.random.default_rng(0), views=views)
+        correct.append(np.linalg.norm(reg.T_world_asset[:2, 3] - t[:2]) < 0.03
+                       and _yaw_error_deg(yaw_of(reg.T_world_asset), yaw, model.yaw_symmetry()) < 3.0)
+    # benchmarks/registration.py (same protocol, 3 seeds): 0.93 of poses within 3 cm / 3 deg.
+    assert np.mean(correct) >= 0.85

@@ -147,3 +147,22 @@ def test_index_cli_builds_then_reuses_and_reports(tmp_path):
     assert faiss_path.stat().st_mtime_ns == stamp  # fresh: reused
     assert main(["index", "info", str(lib.root)]) == 0
     assert main(["index", "build", str(tmp_path / "missing")]) == 2  # clear error, not a traceback
+
+
+@pytest.mark.slow
+def test_robot_views_retrieve_their_asset_across_the_procedural_library(library_dir):
+    from assetmap.assets.library import AssetLibrary
+
+    lib = AssetLibrary.load(library_dir)
+    retriever = Retriever.for_library(lib)
+    rng = np.random.default_rng(0)
+    top1 = top5 = 0
+    for a in lib:
+        T = yaw_transform(rng.uniform(-np.pi, np.pi), [rng.uniform(-3, 3), rng.uniform(-3, 3), 0.0])
+        p, c, views = observe(lib.mesh(a.asset_id), T, rng, n_views=2)
+        ids = [m.asset_id for m in retriever.query(Slot(0, p, c, views=views), k=5)]
+        top1 += ids[0] == a.asset_id
+        top5 += a.asset_id in ids
+    # benchmarks/retrieval.py runs the same protocol: top-1 0.95, top-5 1.00 (66 assets).
+    assert top1 / len(lib) >= 0.85
+    assert top5 / len(lib) >= 0.95
