@@ -19,10 +19,12 @@ from assetmap.io.folder import FolderSource
 from assetmap.pipeline import run_sequence
 
 # scene: (min recall, min precision) at IoU >= 0.25, chairs + tables + doors together.
+# Measured on seed 0 (benchmarks/accuracy.py, 2026-12-13): small office 0.80 / 0.80,
+# hallway 0.54 / 0.72, lounge 0.70 / 0.68.
 THRESHOLDS = {
-    "small_office": (0.6, 0.4),
-    "hallway": (0.4, 0.4),
-    "lounge": (0.4, 0.4),
+    "small_office": (0.7, 0.7),
+    "hallway": (0.45, 0.6),
+    "lounge": (0.6, 0.6),
 }
 
 
