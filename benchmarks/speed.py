@@ -19,6 +19,7 @@ and 10,000 assets is measured by benchmarks/retrieval.py (results/retrieval.md).
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import resource
 import time
@@ -169,13 +170,15 @@ def main() -> None:
         "stages_per_frame": {k: {"mean_s": float(np.mean(v)), "std_s": float(np.std(v))} for k, v in stage.items()},
         "finish_s": fin, "floor_per_frame": floor, "ratio_to_floor": e2e / floor["mean_s"],
         "scaling": scale_rows, "peak_rss_mb": peak_mb,
+        "load_average_1_5_15": list(os.getloadavg()),
     }
     OUT.mkdir(exist_ok=True)
     write_json(OUT / "speed.json", data)
     lines = [
         f"# Speed ({seq.name}, {len(per_frame)} frames, {len(result.scene.objects)} objects)",
         "",
-        f"Machine: {data['machine']}, {data['cpus']} CPUs, Python {data['python']}. Per-frame stage times",
+        f"Machine: {data['machine']}, {data['cpus']} CPUs, Python {data['python']}, load average at the end "
+        f"{data['load_average_1_5_15'][1]:.1f} (5 min; other jobs shared the cores). Per-frame stage times",
         "include the slot fits that fall on that frame; `finish` is the final fit, reconciliation and settling.",
         "",
         "| stage | time |",
@@ -204,8 +207,6 @@ def main() -> None:
 
 
 def _cpus() -> int:
-    import os
-
     return len(os.sched_getaffinity(0))
 
 
