@@ -266,8 +266,6 @@ class Mapper:
             c.scores = explanation_scores(pts[idx], eq, vol, c.registration.T_world_asset,
                                           self.config.reconcile.scores)
         if not self.config.reconcile.enabled:  # ablation: every fitted candidate stays
-            for c in all_cands:
-                c.scores = c.scores or None
             self.kept, self._alternatives = list(all_cands), defaultdict(list)
             return
         result = reconcile(all_cands, self.config.reconcile)
