@@ -123,3 +123,15 @@ def test_an_unreadable_frame_keeps_the_work_done(library, short_sequence, tmp_pa
     assert bad.name in str(err.value)
     state = json.loads((out / "checkpoint.json").read_text())
     assert state["next_frame"] == 9 and state["frames_seen"] == 9
+
+
+def test_presets_differ_where_they_say():
+    from assetmap.config import preset
+
+    paper, fast = preset("paper"), preset("fast")
+    assert paper.registration.use_fgr and paper.registration.icp_metric == "point_to_point"
+    assert paper.registration.min_fitness == pytest.approx(0.10)
+    assert preset("default").registration.min_fitness == pytest.approx(0.35)
+    assert fast.settle is None and fast.explain.per_category_k == 0
+    with pytest.raises(ValueError, match="unknown preset"):
+        preset("nope")

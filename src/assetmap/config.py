@@ -86,6 +86,9 @@ def preset(name: str) -> MapperConfig:
     if name == "paper":
         cfg = MapperConfig()
         cfg.registration.n_yaw_starts = 4
+        cfg.registration.use_fgr = True
+        cfg.registration.icp_metric = "point_to_point"
+        cfg.registration.min_fitness = 0.10
         cfg.registration.fpfh_voxel_m = 0.01
         cfg.reconcile.scores.voxel_m = 0.10
         cfg.reconcile.scores.variant = "code"
