@@ -22,7 +22,6 @@ from typing import Any
 import numpy as np
 
 from assetmap.geometry.boxes import OrientedBox
-from assetmap.geometry.se3 import invert
 from assetmap.perception.geometric import FrameGeometry, GeometricSegmenter
 from assetmap.perception.protocol import Segmenter
 from assetmap.perception.structure import StructureModel
@@ -231,12 +230,15 @@ class Mapper:
                 del self.candidates[sid]
         return n
 
-    def _candidate(self, slot_id: int, part: int, reg: Registration, retrieval_score: float) -> Candidate:
+    def _candidate(self, slot_id: int, part: int, reg: Registration, retrieval_score: float,
+                   cand_id: int | None = None) -> Candidate:
+        """A candidate with its placed box; a new id unless ``cand_id`` (a restored one) is given."""
+        if cand_id is None:
+            cand_id = self._next_cand
+            self._next_cand += 1
         asset = self.library[reg.asset_id]
         box = placed_box(asset.extents, reg.T_world_asset, reg.scale, self.hulls.box_offset(asset.asset_id))
-        c = Candidate(self._next_cand, slot_id, asset, reg, box, retrieval_score, part=part)
-        self._next_cand += 1
-        return c
+        return Candidate(cand_id, slot_id, asset, reg, box, retrieval_score, part=part)
 
     # --- reconciliation ---------------------------------------------------------
 
@@ -298,15 +300,14 @@ class Mapper:
     def slot_arrays(self) -> dict[str, np.ndarray]:
         """Every slot's points for ``slots.npz``: ``points`` (N, 3) float32 world,
         ``colors`` (N, 3) uint8, ``slot_ids`` (N,) int32, ``counts`` (N,) int32."""
+        points, counts = self.scene_points()
         states = [self.tracker.slots[k] for k in sorted(self.tracker.slots)]
-        if not states:
-            return {"points": np.zeros((0, 3), np.float32), "colors": np.zeros((0, 3), np.uint8),
-                    "slot_ids": np.zeros(0, np.int32), "counts": np.zeros(0, np.int32)}
         return {
-            "points": np.vstack([s.points() for s in states]),
-            "colors": np.vstack([s.colors() for s in states]),
-            "slot_ids": np.concatenate([np.full(s.n_points, s.slot_id, np.int32) for s in states]),
-            "counts": np.concatenate([s.counts for s in states]).astype(np.int32),
+            "points": points,
+            "colors": np.vstack([s.colors() for s in states]) if states else np.zeros((0, 3), np.uint8),
+            "slot_ids": np.repeat(np.array([s.slot_id for s in states], np.int32),
+                                  [s.n_points for s in states]).astype(np.int32),
+            "counts": counts.astype(np.int32),
         }
 
     def _settle(self, scene: SceneMap) -> tuple[SceneMap, dict[str, Any]]:
@@ -394,15 +395,12 @@ class Mapper:
 
     def save_checkpoint(self, path: str | Path, next_frame: int) -> Path:
         """Write the mapper's state (slots, structure, candidates' slot versions) to NPZ + JSON."""
-        import io
         import json
 
-        from assetmap.io.atomic import atomic_write_bytes, write_json
+        from assetmap.io.atomic import write_json, write_npz
 
         path = Path(path)
-        buf = io.BytesIO()
-        np.savez_compressed(buf, **self.tracker.state_arrays())
-        atomic_write_bytes(path.with_suffix(".npz"), buf.getvalue())
+        write_npz(path.with_suffix(".npz"), self.tracker.state_arrays())
         state = {
             "schema": "assetmap.checkpoint/1",
             "next_frame": next_frame,
@@ -460,9 +458,7 @@ class Mapper:
     def _candidate_from_dict(self, slot_id: int, d: dict[str, Any]) -> Candidate:
         reg = Registration(d["asset_id"], np.asarray(d["T_world_asset"]), np.asarray(d["scale"]),
                            d["fitness"], d["rmse"], d["coverage"])
-        asset = self.library[reg.asset_id]
-        box = placed_box(asset.extents, reg.T_world_asset, reg.scale, self.hulls.box_offset(asset.asset_id))
-        return Candidate(int(d["cand_id"]), slot_id, asset, reg, box, float(d["retrieval_score"]), part=int(d["part"]))
+        return self._candidate(slot_id, int(d["part"]), reg, float(d["retrieval_score"]), cand_id=int(d["cand_id"]))
 
 
 def _candidate_to_dict(c: Candidate) -> dict[str, Any]:
@@ -514,8 +510,3 @@ def placed_box(extents: np.ndarray, T_world_asset: np.ndarray, scale: np.ndarray
     centre = T_world_asset[:3, :3] @ centre_local + T_world_asset[:3, 3]
     return OrientedBox(centre, size, T_world_asset[:3, :3])
 
-
-def world_to_asset(T_world_asset: np.ndarray, points_world: np.ndarray) -> np.ndarray:
-    """Points in the asset frame (for tests and diagnostics)."""
-    T = invert(T_world_asset)
-    return points_world @ T[:3, :3].T + T[:3, 3]

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from assetmap.config import MapperConfig
-from assetmap.io.atomic import write_json
+from assetmap.io.atomic import write_json, write_npz
 from assetmap.mapper import STAGES, FrameReport, Mapper
 from assetmap.types import SceneMap
 
@@ -83,7 +83,7 @@ def run_sequence(
     wall = time.perf_counter() - t_run
     scene.metadata["source"] = str(getattr(source, "root", getattr(source, "path", "")))
     outputs = write_outputs(scene, library, out_dir)
-    outputs["slots"] = _write_npz(out_dir / "slots.npz", mapper.slot_arrays())
+    outputs["slots"] = write_npz(out_dir / "slots.npz", mapper.slot_arrays())
     timings = timing_summary(mapper, wall)
     outputs["timings"] = write_json(out_dir / "timings.json", timings)
     outputs["report"] = write_json(out_dir / "report.json", {
@@ -136,16 +136,6 @@ def timing_summary(mapper: Mapper, wall_s: float) -> dict[str, Any]:
         "finish": finish,
         "per_frame": [r.to_dict() for r in mapper.reports],
     }
-
-
-def _write_npz(path: Path, arrays: dict[str, np.ndarray]) -> Path:
-    import io
-
-    from assetmap.io.atomic import atomic_write_bytes
-
-    buf = io.BytesIO()
-    np.savez_compressed(buf, **arrays)
-    return atomic_write_bytes(path, buf.getvalue())
 
 
 def _count_by(scene: SceneMap) -> dict[str, int]:

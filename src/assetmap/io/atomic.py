@@ -35,6 +35,17 @@ def write_json(path: str | Path, data: Any, indent: int | None = 1) -> Path:
     return atomic_write_text(path, json.dumps(data, indent=indent, allow_nan=False) + "\n")
 
 
+def write_npz(path: str | Path, arrays: dict) -> Path:
+    """Write numpy arrays as a compressed NPZ, atomically."""
+    import io
+
+    import numpy as np
+
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)
+    return atomic_write_bytes(path, buf.getvalue())
+
+
 def read_json(path: str | Path, what: str = "file") -> Any:
     """Read JSON with an error that names the file and what it should have been."""
     path = Path(path)

@@ -13,12 +13,11 @@ from pathlib import Path
 
 import numpy as np
 
+from assetmap.export.topdown import CATEGORY_COLOURS
 from assetmap.types import SceneMap
 
 log = logging.getLogger(__name__)
 
-_CLASS_COLOURS = {"chair": (52, 120, 246), "table": (242, 142, 43), "door": (89, 161, 79),
-                  "storage": (176, 122, 161), "monitor": (118, 183, 178)}
 
 
 def is_available() -> bool:
@@ -77,7 +76,7 @@ def _log_objects(rec, rr, scene: SceneMap, library) -> None:
     centers = np.array([o.box.center for o in scene.objects])
     half = np.array([o.box.size / 2 for o in scene.objects])
     quats = [rr.Quaternion(xyzw=np.roll(quat_wxyz(o.box.R_world_box), -1)) for o in scene.objects]
-    colours = [_CLASS_COLOURS.get(o.category, (160, 160, 160)) for o in scene.objects]
+    colours = [CATEGORY_COLOURS.get(o.category, CATEGORY_COLOURS["other"]) for o in scene.objects]
     labels = [f"{o.object_id} {o.label}" for o in scene.objects]
     rec.log("world/boxes", rr.Boxes3D(centers=centers, half_sizes=half, quaternions=quats, colors=colours,
                                       labels=labels), static=True)
