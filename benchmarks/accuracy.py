@@ -29,7 +29,6 @@ from assetmap.evaluation.inputs import evaluate_map
 from assetmap.evaluation.tables import aggregate, markdown_report
 from assetmap.io.atomic import atomic_write_text, write_json
 from assetmap.io.folder import FolderSource
-from assetmap.mapper import Mapper
 from assetmap.pipeline import run_sequence
 
 HERE = Path(__file__).parent
@@ -47,7 +46,9 @@ def variant_config(name: str) -> MapperConfig:
         cfg.reconcile.enabled = False
     elif name == "no settling":
         cfg.settle = None
-    elif name not in ("full", "odometry drift", "oracle segmenter"):
+    elif name == "oracle segmenter":
+        cfg.segmenter.backend = "oracle"
+    elif name not in ("full", "odometry drift"):
         raise ValueError(f"unknown variant {name!r}")
     return cfg
 
@@ -65,16 +66,10 @@ def sequence(scene: str, seed: int, frames: int | None) -> Path:
 
 def run_one(library: AssetLibrary, seq: Path, variant: str, stride: int) -> tuple[dict, dict]:
     cfg = variant_config(variant)
-    segmenter = None
-    if variant == "oracle segmenter":
-        from assetmap.perception.oracle import OracleSegmenter
-
-        segmenter = OracleSegmenter(seq)
     out = CACHE / "runs" / variant.replace(" ", "_") / f"{seq.name}_s{stride}"
-    mapper = Mapper(cfg, library, segmenter=segmenter)
     t = time.perf_counter()
     poses = "recorded" if variant == "odometry drift" else "ground_truth"
-    result = run_sequence(FolderSource(seq, stride=stride, poses=poses), library, cfg, out, mapper=mapper)
+    result = run_sequence(FolderSource(seq, stride=stride, poses=poses), library, cfg, out)
     wall = time.perf_counter() - t
     physics = result.scene.metadata.get("settling") or None
     ev, _, _ = evaluate_map(result.scene, seq)

@@ -37,6 +37,7 @@ from assetmap.mapper import Mapper
 from assetmap.pipeline import run_sequence
 from assetmap.reconcile.clusters import reconcile
 from assetmap.reconcile.scores import ExplanationScores
+from assetmap.stages.fitting import SlotFit
 from assetmap.types import Registration
 
 HERE = Path(__file__).parent
@@ -82,10 +83,9 @@ def populate(mapper: Mapper, library: AssetLibrary, n: int, rng: np.random.Gener
                      _TINY_K, np.eye(4))
         mapper.tracker._add(s, fake, Detection(np.ones((2, 2), bool)), pts, np.zeros((400, 3), np.uint8))
         reg = Registration(asset.asset_id, T, 1.0, 0.8, 0.01, 0.5)
-        cand = mapper._candidate(sid, 0, reg, 0.9)
+        cand = mapper.fitting._candidate(sid, 0, reg, 0.9)
         cand.scores = ExplanationScores(400, 0.5, 0.5, 400 * 0.5)
-        mapper.candidates[sid] = [cand]
-        mapper.fitted_version[sid], mapper.fitted_points[sid] = s.version, s.n_points
+        mapper.fitting.fits[sid] = SlotFit(s.version, s.n_points, [cand])
 
 
 def _tiny_intrinsics():
@@ -111,7 +111,7 @@ def scaling(library: AssetLibrary, seq: Path, sizes: list[int], n_frames: int) -
             t = time.perf_counter()
             mapper.add(f)
             times.append(time.perf_counter() - t)
-        cands = [c for v in mapper.candidates.values() for c in v]
+        cands = mapper.fitting.candidates()
         t = time.perf_counter()
         reps = 5
         for _ in range(reps):

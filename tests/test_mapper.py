@@ -63,8 +63,7 @@ def test_a_killed_run_resumes_to_the_same_map(library, short_sequence, tmp_path)
     killed_dir = tmp_path / "killed"
     with pytest.raises(RuntimeError, match="killed"):
         run_sequence(_KilledAfter(FolderSource(short_sequence), 13), library, cfg, killed_dir)
-    state = json.loads((killed_dir / "checkpoint.json").read_text())
-    assert state["next_frame"] == 12
+    assert _checkpoint_meta(killed_dir)["next_frame"] == 12
     resumed = run_sequence(FolderSource(short_sequence), library, cfg, killed_dir, resume=True)
     a = [o.to_dict() for o in full.scene.objects]
     b = [o.to_dict() for o in resumed.scene.objects]
@@ -74,7 +73,7 @@ def test_a_killed_run_resumes_to_the_same_map(library, short_sequence, tmp_path)
     for oa, ob in zip(a, b, strict=True):
         assert oa["asset_id"] == ob["asset_id"]
         np.testing.assert_allclose(oa["T_world_object"], ob["T_world_object"], atol=1e-6)
-    assert not (killed_dir / "checkpoint.json").exists()
+    assert not (killed_dir / "checkpoint.npz").exists()
 
 
 @pytest.mark.slow
@@ -92,6 +91,12 @@ def test_outputs_are_written_and_read_back(library, short_sequence, tmp_path):
     assert (tmp_path / "topdown.png").read_bytes()[:4] == b"\x89PNG"
     config = json.loads((tmp_path / "config.json").read_text())
     assert config["registration"]["n_yaw_starts"] == 4
+    assert MapperConfig.load(tmp_path / "config.json") == quick_config()  # `run --config` repeats it
+
+
+def _checkpoint_meta(run_dir) -> dict:
+    with np.load(run_dir / "checkpoint.npz") as z:
+        return json.loads(z["__state__"].tobytes())
 
 
 class _KilledAfter:
@@ -102,6 +107,9 @@ class _KilledAfter:
 
     def __len__(self) -> int:
         return len(self.source)
+
+    def __getattr__(self, name: str):
+        return getattr(self.source, name)
 
     def __iter__(self):
         for i, frame in enumerate(self.source):
@@ -121,8 +129,8 @@ def test_an_unreadable_frame_keeps_the_work_done(library, short_sequence, tmp_pa
     with pytest.raises(ValueError, match="--resume") as err:
         run_sequence(FolderSource(seq), library, quick_config(), out)
     assert bad.name in str(err.value)
-    state = json.loads((out / "checkpoint.json").read_text())
-    assert state["next_frame"] == 9 and state["frames_seen"] == 9
+    meta = _checkpoint_meta(out)
+    assert meta["next_frame"] == 9 and meta["state"]["frames_seen"] == 9
 
 
 def test_presets_differ_where_they_say():

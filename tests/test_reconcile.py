@@ -9,6 +9,7 @@ from scipy.spatial import ConvexHull
 from assetmap.geometry import OrientedBox, yaw_transform
 from assetmap.reconcile import (
     Candidate,
+    DropKind,
     ExplanationScores,
     ReconcileConfig,
     ScoreConfig,
@@ -57,7 +58,8 @@ def test_chair_tucked_under_a_table_survives():
 def test_unscored_candidates_are_dropped_with_a_reason():
     c = cand(0, (0, 0), (0.5, 0.5, 0.5), 0.0)
     res = reconcile([c], ReconcileConfig())
-    assert res.kept == [] and "no points" in res.dropped[0]
+    assert res.kept == [] and res.dropped[0].kind is DropKind.NO_POINTS
+    assert "no points" in str(res.dropped[0])
 
 
 def test_scores_prefer_a_well_placed_asset():

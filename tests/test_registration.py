@@ -9,6 +9,8 @@ import trimesh
 from assetmap.geometry.se3 import yaw_of, yaw_transform
 from assetmap.registration import (
     AssetModel,
+    ExplainConfig,
+    ModelCache,
     RegistrationConfig,
     explain,
     is_accepted,
@@ -19,6 +21,7 @@ from assetmap.registration import (
 )
 from assetmap.retrieval import Retriever
 from assetmap.retrieval.toy import ToyLibrary, observe, toy_mesh
+from assetmap.stages.retrieval import RetrievalStage
 from assetmap.types import AssetMatch, Slot
 
 # family, params, rotational symmetry order (0 = continuous)
@@ -98,7 +101,10 @@ def test_explain_table_with_tucked_chair_returns_two(tmp_path):
                                       lib.mesh("chair_a").copy().apply_transform(T_chair)])
     rng = np.random.default_rng(0)
     points, colors, views = observe(scene, np.eye(4), rng, n_views=3, azimuth_rad=0.3, spread_rad=1.2)
-    regs = explain(Slot(1, points, colors, views=views), lib, retriever, RegistrationConfig(), rng=rng)
+    slot = Slot(1, points, colors, views=views)
+    retrieval = RetrievalStage(retriever, ExplainConfig())
+    source, _ = retrieval.candidates_for(slot, None, 0.0)
+    regs = explain(slot, ModelCache(lib, RegistrationConfig()), source, RegistrationConfig(), rng=rng)
     assert len(regs) == 2
     assert {r.asset_id for r in regs} == {"table_a", "chair_a"}
     chair = next(r for r in regs if r.asset_id == "chair_a")
@@ -135,7 +141,7 @@ def test_bad_input_gives_clear_errors(tmp_path):
         Retriever.for_library(lib)
     slot = Slot(2, np.zeros((3, 3), np.float32), np.zeros((3, 3), np.uint8))
     with pytest.raises(ValueError, match="too few points"):
-        explain(slot, lib, None)
+        explain(slot, ModelCache(lib, RegistrationConfig()), lambda idx: [])
 
 
 @pytest.mark.slow

@@ -8,8 +8,15 @@ import pytest
 import trimesh
 
 from assetmap.geometry import CameraIntrinsics, make_transform
+from assetmap.geometry.frame_points import FrameGeometry
 from assetmap.geometry.se3 import rot_z
-from assetmap.perception import FrameGeometry, GeometricSegmenterConfig
+from assetmap.perception import (
+    FrameContext,
+    GeometricSegmenter,
+    GeometricSegmenterConfig,
+    StructureConfig,
+)
+from assetmap.stages.perception import StructureStage
 from assetmap.tracking import SlotTracker, TrackerConfig
 from assetmap.types import Frame
 
@@ -54,6 +61,11 @@ def render(scene, ids, T_world_cam) -> tuple[Frame, np.ndarray]:
     return Frame(0, 0.0, rgb, depth, K, T_world_cam), inst
 
 
+def context(frame, structure: StructureStage) -> FrameContext:
+    g = FrameGeometry.compute(frame, 2, 5.0)
+    return FrameContext(g, structure.update(frame, g))
+
+
 @pytest.fixture(scope="module")
 def world():
     return box_world()
@@ -62,17 +74,18 @@ def world():
 def test_segmenter_finds_the_two_boxes_and_not_the_structure(world):
     scene, ids = world
     frame, inst = render(scene, ids, camera_pose(0.0, 0.0, 0.0))
-    seg = GeometricSegmenterConfig().setup()
-    dets = seg.segment(frame)
+    structure = StructureStage(StructureConfig())
+    seg = GeometricSegmenter(GeometricSegmenterConfig())
+    dets = seg.segment(frame, context(frame, structure))
     assert len(dets) == 2
     for det in dets:
         labels, counts = np.unique(inst[det.mask], return_counts=True)
         purity = counts.max() / counts.sum()
         assert labels[np.argmax(counts)] in (1, 2) and purity > 0.97
     # The wall was recognised as structure, and the floor height estimated.
-    assert len(seg.structure.walls) == 1
-    assert abs(seg.structure.walls[0].offset) == pytest.approx(4.0, abs=0.03)
-    assert seg.structure.floor_z == pytest.approx(0.0, abs=0.01)
+    assert len(structure.model.walls) == 1
+    assert abs(structure.model.walls[0].offset) == pytest.approx(4.0, abs=0.03)
+    assert structure.model.floor_z == pytest.approx(0.0, abs=0.01)
     # Each object mask covers most of the object's visible pixels.
     for obj in (1, 2):
         covered = max(np.count_nonzero(d.mask & (inst == obj)) for d in dets)
@@ -81,13 +94,15 @@ def test_segmenter_finds_the_two_boxes_and_not_the_structure(world):
 
 def test_tracker_keeps_one_slot_per_box_over_a_moving_camera(world):
     scene, ids = world
-    seg = GeometricSegmenterConfig().setup()
+    structure = StructureStage(StructureConfig())
+    seg = GeometricSegmenter(GeometricSegmenterConfig())
     tracker = SlotTracker(TrackerConfig())
     for i, (x, y, yaw) in enumerate([(0.0, 0.0, 0.0), (0.3, -0.6, 0.15), (0.5, 0.6, -0.3), (0.8, 0.0, 0.1)]):
         frame, _ = render(scene, ids, camera_pose(x, y, yaw))
         frame.index = i
-        g = FrameGeometry.compute(frame, 2, 5.0)
-        dets = seg.segment(frame, g)
+        ctx = context(frame, structure)
+        g = ctx.geometry
+        dets = seg.segment(frame, ctx)
         pts = [(g.points_world[d.mask[::2, ::2] & g.valid], np.zeros((0, 3), np.uint8)) for d in dets]
         pts = [(p, np.zeros((len(p), 3), np.uint8)) for p, _ in pts]
         tracker.update(frame, dets, pts)

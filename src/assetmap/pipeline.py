@@ -5,6 +5,9 @@ frames (so ``resume=True`` continues a killed run and produces the same map), an
 writes the outputs documented in ``docs/formats.md``:
 
     OUT/map.json  map.usda  map.glb  topdown.png  slots.npz  timings.json  report.json  config.json
+
+``map.json`` and ``report.json`` hold no wall-clock times, so identical runs write
+identical files; every timing is in ``timings.json``.
 """
 
 from __future__ import annotations
@@ -18,14 +21,19 @@ from typing import Any
 
 import numpy as np
 
+from assetmap import checkpoint
+from assetmap.backends import BuildContext
 from assetmap.config import MapperConfig
 from assetmap.io.atomic import write_json, write_npz
-from assetmap.mapper import STAGES, FrameReport, Mapper
+from assetmap.mapper import Mapper
+from assetmap.stages.contracts import TIMED_STAGES, FrameReport
 from assetmap.types import SceneMap
 
 log = logging.getLogger(__name__)
 
-CHECKPOINT_NAME = "checkpoint"
+WALL_CLOCK_KEYS = frozenset({"settle_s", "decomposition_s"})
+"""Keys of wall-clock seconds: kept out of map.json and report.json (which are identical
+across identical runs) and written to timings.json."""
 
 
 @dataclass
@@ -48,43 +56,76 @@ def run_sequence(
     """Map ``source`` with ``library`` and write everything into ``out_dir``.
 
     ``on_frame`` is called after every frame (a CLI progress bar hooks in here).
-    A frame that cannot be read is reported by the source as a ``ValueError`` naming
-    the file: the run stops there, but the checkpoint holds all the work done so far.
+    Checkpoints are written every ``config.checkpoint_every`` frames and every
+    ``config.checkpoint_every_s`` seconds; ``resume=True`` continues from one, after
+    checking it belongs to this run (same source, config and library). A frame that
+    cannot be read is reported by the source as a ``ValueError`` naming the file: the
+    run stops there, but the checkpoint holds all the work done so far.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     write_json(out_dir / "config.json", config.to_dict())
-    mapper = mapper or Mapper(config, library)
-    ckpt = out_dir / CHECKPOINT_NAME
-    start = 0
-    if resume and ckpt.with_suffix(".json").exists():
-        start = mapper.load_checkpoint(ckpt)
-        log.info("resuming at frame %d from %s", start, ckpt.with_suffix(".json"))
-    t_run = time.perf_counter()
+    ckpt_path = out_dir / checkpoint.NAME
+    fingerprint = checkpoint.RunFingerprint.of(source, config, library)
+    resumed = checkpoint.load(ckpt_path, fingerprint) if resume and ckpt_path.exists() else None
+    mapper = mapper or Mapper(config, library, BuildContext(library=library, sequence_dir=_folder_of(source)))
+    if resumed is not None:
+        mapper.restore(resumed.state, resumed.arrays)
+        log.info("resuming at frame %d from %s", resumed.next_frame, ckpt_path)
+    start = resumed.next_frame if resumed else 0
+    digest = checkpoint.FrameDigest()
+
+    def save(next_frame: int) -> None:
+        state, arrays = mapper.checkpoint()
+        checkpoint.save(ckpt_path, fingerprint, next_frame, digest, state, arrays)
+
+    def check_resumed_frames() -> None:
+        if resumed is not None and digest.count == start and digest.hexdigest != resumed.frames_digest:
+            raise ValueError(f"{ckpt_path}: the first {start} frames of this source differ from those the "
+                             "checkpoint was made from; delete it to start afresh")
+
+    t_run = last_save = time.perf_counter()
+    frames = iter(source)
     position = -1
-    try:
-        for position, frame in enumerate(source):
-            if position < start:
-                if on_frame is not None:
-                    on_frame(FrameReport(frame.index, skipped="done before resume"))
-                continue
-            report = mapper.add(frame)
+    while True:
+        try:
+            frame = next(frames)
+        except StopIteration:
+            break
+        except ValueError as e:
+            # A frame the source cannot read: keep everything mapped so far.
+            done = position + 1
+            if done > start:  # else the checkpoint on disk already holds all the work
+                save(done)
+            raise ValueError(f"{e}\n  the {max(done, start)} frames before it are saved in {ckpt_path}; "
+                             f"fix or drop that frame, then rerun with --resume") from e
+        position += 1
+        if position < start:
+            digest.add(frame)
             if on_frame is not None:
-                on_frame(report)
-            if config.checkpoint_every and (position + 1) % config.checkpoint_every == 0:
-                mapper.save_checkpoint(ckpt, position + 1)
-    except ValueError as e:
-        # A frame the source cannot read: keep everything mapped so far.
-        done = max(start, position + 1)
-        mapper.save_checkpoint(ckpt, done)
-        raise ValueError(f"{e}\n  the {done} frames before it are saved in {ckpt.with_suffix('.json')}; "
-                         f"fix or drop that frame, then rerun with --resume") from e
+                on_frame(FrameReport(frame.index, skipped="done before resume"))
+            continue
+        check_resumed_frames()
+        digest.add(frame)
+        report = mapper.add(frame)
+        if on_frame is not None:
+            on_frame(report)
+        now = time.perf_counter()
+        if (config.checkpoint_every and (position + 1) % config.checkpoint_every == 0) or \
+                (config.checkpoint_every_s and now - last_save >= config.checkpoint_every_s):
+            save(position + 1)
+            last_save = now
+    check_resumed_frames()
     scene = mapper.finish()
     wall = time.perf_counter() - t_run
     scene.metadata["source"] = str(getattr(source, "root", getattr(source, "path", "")))
+    wall_clock = _pop_wall_clock(scene.metadata)
+    if not scene.objects:
+        log.warning("the map is empty: no object was placed (%d frames mapped, %d slots)",
+                    mapper.frames_seen, len(mapper.tracker.slots))
     outputs = write_outputs(scene, library, out_dir)
-    outputs["slots"] = write_npz(out_dir / "slots.npz", mapper.slot_arrays())
-    timings = timing_summary(mapper, wall)
+    outputs["slots"] = write_npz(out_dir / "slots.npz", mapper.perception.slot_arrays())
+    timings = timing_summary(mapper, wall) | {"settling": wall_clock}
     outputs["timings"] = write_json(out_dir / "timings.json", timings)
     outputs["report"] = write_json(out_dir / "report.json", {
         "frames": position + 1,
@@ -95,9 +136,29 @@ def run_sequence(
         "objects_by_category": _count_by(scene),
         "settling": scene.metadata.get("settling", {}),
     })
-    for suffix in (".json", ".npz"):
-        ckpt.with_suffix(suffix).unlink(missing_ok=True)
+    ckpt_path.unlink(missing_ok=True)
     return RunResult(scene, out_dir, outputs, timings)
+
+
+def _folder_of(source) -> Path | None:
+    root = getattr(source, "root", None) or getattr(source, "path", None)
+    return Path(root) if root is not None else None
+
+
+def _pop_wall_clock(data: Any, prefix: str = "") -> dict[str, float]:
+    """Remove ``WALL_CLOCK_KEYS`` from nested ``data`` in place; return them by dotted path."""
+    out: dict[str, float] = {}
+    if isinstance(data, dict):
+        for key in list(data):
+            path = f"{prefix}{key}"
+            if key in WALL_CLOCK_KEYS:
+                out[path] = data.pop(key)
+            else:
+                out |= _pop_wall_clock(data[key], path + ".")
+    elif isinstance(data, list):
+        for i, item in enumerate(data):
+            out |= _pop_wall_clock(item, f"{prefix}{i}.")
+    return out
 
 
 def write_outputs(scene: SceneMap, library, out_dir: Path) -> dict[str, Path]:
@@ -117,7 +178,7 @@ def timing_summary(mapper: Mapper, wall_s: float) -> dict[str, Any]:
     """Per-stage time per frame (mean, std) and per object, plus every frame's timings."""
     frames = [r for r in mapper.reports if r.skipped is None]
     per_stage: dict[str, dict[str, float]] = {}
-    for stage in (*STAGES, "fit_total"):
+    for stage in (*TIMED_STAGES, "fit_total"):
         values = np.array([r.timings.get(stage, 0.0) for r in frames]) if frames else np.zeros(1)
         per_stage[stage] = {"mean_s": float(values.mean()), "std_s": float(values.std()),
                             "total_s": float(values.sum())}

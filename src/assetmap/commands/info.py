@@ -1,4 +1,5 @@
-"""``assetmap info``: versions and which optional backends can load here."""
+"""``assetmap info``: versions, and every stage backend with whether it loads here (and
+if not, why and how to install it)."""
 
 from __future__ import annotations
 
@@ -27,7 +28,34 @@ class Info:
         ]:
             table.add_row(dist, _version(module, dist))
         console.print(table)
+        console.print(backend_table())
         return 0
+
+
+def backend_table():
+    """A rich table of every registered backend: stage, name, loads here, why not / how to."""
+    from rich.table import Table
+
+    from assetmap import backends
+    from assetmap.config import MapperConfig
+
+    cfg = MapperConfig()
+    table = Table(title="backends (choose with --segmenter / --embedder / --physics; auto = best available)")
+    for col in ("stage", "name", "loads", "what it is / why not"):
+        table.add_column(col)
+    for spec in backends.REGISTRY:
+        try:
+            avail = backends.availability(spec.stage, spec.name, cfg)
+        except Exception as e:  # a backend module that fails to import is reported, not fatal
+            avail = backends.Availability(False, f"{type(e).__name__}: {e}")
+        default = " (default)" if spec.name == _default(cfg, spec.stage) else ""
+        note = spec.summary if avail else f"{avail.reason}" + (f"; {avail.hint}" if avail.hint else "")
+        table.add_row(spec.stage, spec.name + default, "[green]yes[/]" if avail else "[red]no[/]", note)
+    return table
+
+
+def _default(cfg, stage: str) -> str:
+    return {"segmenter": cfg.segmenter.backend, "embedder": cfg.retrieval.embedder, "physics": cfg.physics}[stage]
 
 
 def _version(module: str, dist: str) -> str:

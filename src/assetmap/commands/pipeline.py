@@ -15,7 +15,7 @@ SceneName = Literal["small_office", "hallway", "lounge"]
 @dataclass
 class Run:
     """Map a posed RGB-D sequence with an asset library; write map.json, map.usda, map.glb,
-    topdown.png, timings.json, report.json and config.json into OUT."""
+    topdown.png, slots.npz, timings.json, report.json and config.json into OUT."""
 
     sequence: tyro.conf.Positional[Path]
     """Sequence folder (the project's format, or TUM / ScanNet / 7-Scenes / a bag: see --format)."""
@@ -27,27 +27,58 @@ class Run:
     """Input format: auto, folder, tum, scannet, 7scenes, rosbag, realsense."""
     preset: Literal["default", "fast", "paper"] = "default"
     """Named configuration (see assetmap.config.preset)."""
+    config: Path | None = None
+    """A run's config.json to repeat exactly (replaces --preset; the backend flags below still apply)."""
+    segmenter: str | None = None
+    """Segmenter backend: geometric, oracle (synthetic sequences), or auto (`assetmap info` lists them)."""
+    embedder: str | None = None
+    """Retrieval embedder backend: geometric, or auto."""
+    physics: str | None = None
+    """Physics backend for settling: pybullet, none, or auto."""
     stride: int = 1
     """Use every N-th frame."""
     max_frames: int | None = None
     """Stop after this many frames."""
     resume: bool = False
-    """Continue a killed run from OUT/checkpoint.json (same config gives the same map)."""
+    """Continue a killed run from OUT/checkpoint.npz (refused if it belongs to another run)."""
     no_settle: bool = False
-    """Skip physics settling."""
+    """Skip physics settling (the same as --physics none)."""
     poses: Literal["recorded", "ground_truth"] = "recorded"
     """Sequence folders only: map with the recorded poses (odometry) or with gt/poses.json."""
 
     def run(self) -> int:
-        from assetmap.config import preset
-
-        cfg = preset(self.preset)
-        if self.no_settle:
-            cfg.settle = None
+        cfg = resolve_config(self.preset, self.config, self.segmenter, self.embedder,
+                             "none" if self.no_settle else self.physics)
         result = run_with_progress(self.sequence, self.assets, self.out, cfg, self.format, self.stride,
                                    self.max_frames, self.resume, self.poses)
         _print_run_summary(result)
         return 0
+
+
+def resolve_config(preset_name: str = "default", config_file: Path | None = None, segmenter: str | None = None,
+                   embedder: str | None = None, physics: str | None = None):
+    """A ``MapperConfig`` from a preset or a saved config.json, with backend overrides."""
+    from assetmap import backends
+    from assetmap.config import MapperConfig, preset
+    from assetmap.physics.config import SettleConfig
+
+    cfg = MapperConfig.load(config_file) if config_file is not None else preset(preset_name)
+    for stage, name in (("segmenter", segmenter), ("embedder", embedder)):
+        if name not in (None, "auto"):
+            backends.spec(stage, name)  # an unknown name fails here, before anything is loaded
+    if segmenter is not None:
+        cfg.segmenter.backend = segmenter
+    if embedder is not None:
+        cfg.retrieval.embedder = embedder
+    if physics is not None:
+        chosen = backends.resolve("physics", physics, cfg)
+        if chosen == "none":
+            cfg.settle = None
+        elif cfg.settle is None:
+            cfg.settle = SettleConfig(backend=chosen)
+        else:
+            cfg.settle.backend = chosen
+    return cfg
 
 
 def run_with_progress(sequence: Path, assets: Path, out: Path, cfg, fmt: str = "auto", stride: int = 1,
@@ -55,6 +86,7 @@ def run_with_progress(sequence: Path, assets: Path, out: Path, cfg, fmt: str = "
     """Open the source and library, then run the pipeline with a rich progress bar."""
     from rich.progress import TextColumn
 
+    from assetmap import backends
     from assetmap.assets.library import AssetLibrary
     from assetmap.console import console, progress
     from assetmap.io.open import open_source
@@ -71,9 +103,11 @@ def run_with_progress(sequence: Path, assets: Path, out: Path, cfg, fmt: str = "
             raise ValueError(f"--poses {poses} needs a sequence folder, not --format {fmt}")
         source = FolderSource(sequence, stride=stride, max_frames=max_frames, poses=poses)
     library = AssetLibrary.load(assets)
+    context = backends.BuildContext(library=library, sequence_dir=Path(sequence))
+    embedder = backends.build("embedder", cfg.retrieval.embedder, cfg, context)
     with console.status(f"loading the retrieval index of {len(library)} assets (built once, then cached)"):
-        retriever = Retriever.for_library(library, config=cfg.retrieval.index)
-    mapper = Mapper(cfg, library, retriever=retriever)
+        retriever = Retriever.for_library(library, embedder, config=cfg.retrieval.index)
+    mapper = Mapper(cfg, library, context, retriever=retriever)
     with progress(TextColumn("slots {task.fields[slots]}  objects {task.fields[objects]}")) as bar:
         task = bar.add_task("mapping", total=len(source), slots=0, objects=0)
 

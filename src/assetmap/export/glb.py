@@ -26,5 +26,17 @@ def write_map_glb(scene: SceneMap, mesh_for, path: str | Path) -> Path:
             mesh.apply_transform(np.diag([*obj.scale, 1.0]))
         out.add_geometry(mesh, node_name=f"object_{obj.object_id}", geom_name=f"object_{obj.object_id}",
                          transform=T_GLTF_WORLD @ obj.T_world_object)
-    data = out.export(file_type="glb") if out.geometry else trimesh.Scene().export(file_type="glb")
-    return atomic_write_bytes(path, data)
+    return atomic_write_bytes(path, out.export(file_type="glb") if out.geometry else _empty_glb())
+
+
+def _empty_glb() -> bytes:
+    """A valid GLB holding one scene with no nodes (an empty map is a valid result;
+    trimesh refuses to export an empty scene)."""
+    import json
+    import struct
+
+    doc = json.dumps({"asset": {"version": "2.0", "generator": "assetmap"}, "scene": 0,
+                      "scenes": [{"nodes": []}]}, separators=(",", ":")).encode()
+    doc += b" " * (-len(doc) % 4)  # chunks are 4-byte aligned, JSON padded with spaces
+    chunk = struct.pack("<II", len(doc), 0x4E4F534A) + doc  # "JSON"
+    return struct.pack("<III", 0x46546C67, 2, 12 + len(chunk)) + chunk  # "glTF", version 2

@@ -1,15 +1,12 @@
 """Segmenters: from a frame to instance masks (``Detection``)."""
 
-from assetmap.perception.geometric import (
-    FrameGeometry,
-    GeometricSegmenter,
-    GeometricSegmenterConfig,
-)
-from assetmap.perception.protocol import Segmenter
-from assetmap.perception.structure import StructureConfig, StructureModel
+from assetmap.perception.geometric import GeometricSegmenter, GeometricSegmenterConfig
+from assetmap.perception.protocol import FrameContext, Segmenter
+from assetmap.perception.structure import FrameStructure, StructureConfig, StructureModel
 
 __all__ = [
-    "FrameGeometry",
+    "FrameContext",
+    "FrameStructure",
     "GeometricSegmenter",
     "GeometricSegmenterConfig",
     "Segmenter",

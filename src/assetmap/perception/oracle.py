@@ -6,13 +6,26 @@ only synthetic sequences have. It shows how much of the error is the segmenter's
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from assetmap.backends import Availability
 from assetmap.io.atomic import read_json
 from assetmap.io.folder import read_uint16_png
+from assetmap.perception.protocol import FrameContext
 from assetmap.types import Detection, Frame
+
+
+@dataclass
+class OracleConfig:
+    """The ground-truth oracle (synthetic sequences only)."""
+
+    sequence: Path | None = None
+    """Sequence folder whose gt/ to read (default: the sequence being mapped)."""
+    min_pixels: int = 400
+    """Instances smaller than this many pixels in a frame are not reported."""
 
 
 class OracleSegmenter:
@@ -28,7 +41,20 @@ class OracleSegmenter:
         self._labels = {int(o["id"]): str(o.get("label", o["category"])) for o in gt["objects"]}
         self.min_pixels = min_pixels
 
-    def segment(self, frame: Frame) -> list[Detection]:
+    @classmethod
+    def availability(cls, config) -> Availability:
+        return Availability(True)
+
+    @classmethod
+    def from_config(cls, config, context) -> OracleSegmenter:
+        cfg = config.segmenter.oracle
+        root = cfg.sequence or context.sequence_dir
+        if root is None or not (Path(root) / "gt" / "objects.json").exists():
+            raise ValueError(f"segmenter 'oracle' needs a synthetic sequence folder with gt/objects.json "
+                             f"(got {root}); it is an ablation for the synthetic worlds only")
+        return cls(root, cfg.min_pixels)
+
+    def segment(self, frame: Frame, context: FrameContext | None = None) -> list[Detection]:
         rel = self._instances.get(frame.index)
         if rel is None:
             raise ValueError(f"{self.root}: frame {frame.index} has no ground-truth instance mask")

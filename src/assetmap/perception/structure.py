@@ -246,6 +246,7 @@ class StructureModel:
         return mask
 
     def to_dict(self) -> dict:
+        """JSON-able state (a checkpoint part)."""
         return {"floor_z": self.floor_z, "walls": [w.to_dict() for w in self.walls],
                 "floor_samples": list(self._floor_samples)}
 
@@ -253,3 +254,20 @@ class StructureModel:
         self.floor_z = d.get("floor_z")
         self.walls = [WallPlane.from_dict(w) for w in d.get("walls", [])]
         self._floor_samples = list(d.get("floor_samples", []))
+
+
+@dataclass(frozen=True)
+class FrameStructure:
+    """The structure as one frame sees it: the run's model plus the frame's own wall fits
+    (with odometry drift a wall seen now sits a little off its model estimate)."""
+
+    model: StructureModel
+    frame_walls: list[WallPlane]
+
+    @property
+    def floor_z(self) -> float | None:
+        return self.model.floor_z
+
+    def mask(self, points_world: np.ndarray) -> np.ndarray:
+        """(N,) bool: which of (N, 3) world points are floor, ceiling-level or wall."""
+        return self.model.structure_mask(points_world, self.frame_walls)

@@ -1,6 +1,13 @@
 """Reconciliation: scoring placed assets against the points and choosing among them."""
 
-from assetmap.reconcile.clusters import Candidate, ReconcileConfig, ReconcileResult, reconcile
+from assetmap.reconcile.clusters import (
+    Candidate,
+    Drop,
+    DropKind,
+    ReconcileConfig,
+    ReconcileResult,
+    reconcile,
+)
 from assetmap.reconcile.scores import (
     ExplanationScores,
     ScoreConfig,
@@ -10,6 +17,8 @@ from assetmap.reconcile.scores import (
 
 __all__ = [
     "Candidate",
+    "Drop",
+    "DropKind",
     "ExplanationScores",
     "ReconcileConfig",
     "ReconcileResult",

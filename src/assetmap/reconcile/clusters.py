@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
+from enum import StrEnum
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -73,10 +74,51 @@ class Candidate:
         return self.scores.combined if self.scores is not None else 0.0
 
 
+class DropKind(StrEnum):
+    """Why reconciliation dropped a candidate."""
+
+    NO_POINTS = "explains no points"
+    DUPLICATE = "duplicate of candidate"
+    REPLACED = "replaced by smaller objects"
+    COVERED_BY_GROUP = "covered by the objects replacing a larger one"
+    COVERED_BY_LARGER = "covered by larger candidate"
+
+
+@dataclass(frozen=True)
+class Drop:
+    """A dropped candidate's reason.
+
+    Attributes:
+        kind: what happened.
+        by: ids of the candidates responsible (the kept duplicate, the larger candidate,
+            the smaller objects that replace it), empty for ``NO_POINTS``.
+    """
+
+    kind: DropKind
+    by: tuple[int, ...] = ()
+
+    def __str__(self) -> str:
+        return f"{self.kind.value} {', '.join(map(str, self.by))}".strip()
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind.name.lower(), "by": list(self.by)}
+
+
 @dataclass
 class ReconcileResult:
+    """Kept candidates (by id) and every dropped candidate's reason."""
+
     kept: list[Candidate]
-    dropped: dict[int, str]  # cand_id -> reason
+    dropped: dict[int, Drop]  # cand_id -> reason
+
+    def duplicates_of(self) -> dict[int, list[int]]:
+        """Kept candidate id -> ids of the candidates dropped as its duplicates (the
+        alternatives settling may try when it moved into free space)."""
+        out: dict[int, list[int]] = {}
+        for cid, drop in sorted(self.dropped.items()):
+            if drop.kind is DropKind.DUPLICATE:
+                out.setdefault(drop.by[0], []).append(cid)
+        return out
 
 
 def _pair_relations(pool: list[Candidate], cfg: ReconcileConfig) -> tuple[list[set[int]], list[list[int]]]:
@@ -124,11 +166,11 @@ def reconcile(candidates: list[Candidate], config: ReconcileConfig) -> Reconcile
     smaller object inside a large one's box (a chair tucked under a table) is kept.
     Candidates must carry ``scores``; ties break on ``cand_id`` so runs are repeatable.
     """
-    dropped: dict[int, str] = {}
+    dropped: dict[int, Drop] = {}
     pool = []
     for c in candidates:
         if c.score <= max(config.min_score, 0.0):
-            dropped[c.cand_id] = "explains no points"
+            dropped[c.cand_id] = Drop(DropKind.NO_POINTS)
         else:
             pool.append(c)
     if not pool:
@@ -137,7 +179,7 @@ def reconcile(candidates: list[Candidate], config: ReconcileConfig) -> Reconcile
     order = sorted(range(len(pool)), key=lambda i: (-pool[i].score, pool[i].cand_id))
     state = dict.fromkeys(range(len(pool)), "open")  # open / kept / dropped
 
-    def drop(j: int, reason: str) -> None:
+    def drop(j: int, reason: Drop) -> None:
         state[j] = "dropped"
         dropped[pool[j].cand_id] = reason
 
@@ -147,21 +189,21 @@ def reconcile(candidates: list[Candidate], config: ReconcileConfig) -> Reconcile
         covered = [j for j in covers[i] if state[j] != "dropped"]
         group = _disjoint_group(covered, pool, dups)
         if len(group) >= 2 and sum(pool[j].score for j in group) > config.group_margin * pool[i].score:
-            drop(i, f"replaced by {len(group)} smaller objects")
+            drop(i, Drop(DropKind.REPLACED, tuple(sorted(pool[j].cand_id for j in group))))
             for j in group:
                 state[j] = "kept"
             for j in covered:
                 if state[j] == "open":
-                    drop(j, "covered by the objects replacing a larger one")
+                    drop(j, Drop(DropKind.COVERED_BY_GROUP, (pool[i].cand_id,)))
             continue
         state[i] = "kept"
         for j in sorted(dups[i]):
             if state[j] == "open":
-                drop(j, f"duplicate of candidate {pool[i].cand_id}")
+                drop(j, Drop(DropKind.DUPLICATE, (pool[i].cand_id,)))
         if len(group) >= 2:
             for j in covered:
                 if state[j] == "open":
-                    drop(j, f"covered by larger candidate {pool[i].cand_id}")
+                    drop(j, Drop(DropKind.COVERED_BY_LARGER, (pool[i].cand_id,)))
     kept = sorted((pool[i] for i in range(len(pool)) if state[i] == "kept"), key=lambda c: c.cand_id)
     return ReconcileResult(kept, dropped)
 

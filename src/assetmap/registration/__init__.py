@@ -5,7 +5,7 @@ Public API::
     from assetmap.registration import RegistrationConfig, register, rank_candidates, explain
     reg = register(points_world, mesh, RegistrationConfig(), rng, views=slot.views)
     ranked = rank_candidates(slot, retriever.query(slot, k=5), library, config)
-    regs = explain(slot, library, retriever, config)
+    regs = explain(slot, ModelCache(library, config), candidates_for, config)  # several assets
 """
 
 from assetmap.registration.config import RegistrationConfig
@@ -18,10 +18,16 @@ from assetmap.registration.register import (
     register,
     registration_score,
 )
-from assetmap.registration.rerank import ExplainConfig, explain, explained_mask, rank_candidates
+from assetmap.registration.rerank import (
+    CandidateSource,
+    ExplainConfig,
+    explain,
+    explained_mask,
+    rank_candidates,
+)
 
 __all__ = [
-    "MIN_SLOT_POINTS", "AssetModel", "ExplainConfig", "ModelCache", "RegistrationConfig", "SlotCloud",
+    "MIN_SLOT_POINTS", "AssetModel", "CandidateSource", "ExplainConfig", "ModelCache", "RegistrationConfig", "SlotCloud",
     "explain", "explained_mask", "is_accepted", "prepare_slot", "rank_candidates", "register",
     "registration_score",
 ]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,7 +24,7 @@ from assetmap.types import AssetMatch, Registration, Slot
 
 log = logging.getLogger(__name__)
 
-__all__ = ["ExplainConfig", "explain", "explained_mask", "rank_candidates"]
+__all__ = ["CandidateSource", "ExplainConfig", "explain", "explained_mask", "rank_candidates"]
 
 
 @dataclass
@@ -44,17 +45,6 @@ class ExplainConfig:
     """Points closer than this are connected when clustering the remainder, metres."""
 
 
-def _cache_for(library, config: RegistrationConfig) -> ModelCache:
-    cache = getattr(library, "_assetmap_model_cache", None)
-    if cache is None or cache.config is not config:
-        cache = ModelCache(library, config)
-        try:
-            library._assetmap_model_cache = cache  # reuse the sampled models across slots
-        except AttributeError:
-            pass
-    return cache
-
-
 def rank_candidates(slot: Slot, matches: list[AssetMatch], library, config: RegistrationConfig | None = None,
                     rng: np.random.Generator | None = None, cache: ModelCache | None = None,
                     points_world: np.ndarray | None = None) -> list[Registration]:
@@ -66,7 +56,7 @@ def rank_candidates(slot: Slot, matches: list[AssetMatch], library, config: Regi
         library: the asset library (``mesh(asset_id)``), or anything :class:`ModelCache` takes.
         config: registration settings.
         rng: random generator; deterministic given a seed.
-        cache: sampled asset models to reuse (default: one kept on the library object).
+        cache: sampled asset models to reuse across calls (default: a new one for this call).
         points_world: register these points instead of ``slot.points_world`` (a remainder).
 
     Returns:
@@ -75,7 +65,7 @@ def rank_candidates(slot: Slot, matches: list[AssetMatch], library, config: Regi
     """
     config = config or RegistrationConfig()
     rng = rng if rng is not None else np.random.default_rng(0)
-    cache = cache or _cache_for(library, config)
+    cache = cache or ModelCache(library, config)
     pts = slot.points_world if points_world is None else points_world
     cloud = prepare_slot(pts, config, slot.views, rng, name=f"slot {slot.slot_id}")
     scored = []
@@ -111,35 +101,36 @@ def _largest_cluster(points: np.ndarray, link_m: float) -> np.ndarray:
     return np.flatnonzero(labels == np.bincount(labels).argmax())
 
 
-def explain(slot: Slot, library, retriever, config: RegistrationConfig | None = None,
-            explain_config: ExplainConfig | None = None, rng: np.random.Generator | None = None,
-            category: str | None = None) -> list[Registration]:
+CandidateSource = Callable[[np.ndarray], list[AssetMatch]]
+"""Indices into a slot's points (those still to explain) -> candidate assets for them."""
+
+
+def explain(slot: Slot, cache: ModelCache, candidates_for: CandidateSource,
+            config: RegistrationConfig | None = None, explain_config: ExplainConfig | None = None,
+            rng: np.random.Generator | None = None) -> list[Registration]:
     """Explain a slot with one or several assets.
 
-    Fit the best candidate; remove the slot points it explains (within ``inlier_m``);
-    while the unexplained remainder is large (fraction and size of its largest
-    connected cluster), retrieve and fit again on that cluster. Retrieval measures heights
-    from ``config.floor_z`` (the same floor the registration stands assets on). Returns the accepted
-    registrations in the order they were fitted (may be empty). Reconciliation
-    chooses between one large asset and several small ones.
+    Ask ``candidates_for`` (retrieval) for candidates of the points still to explain,
+    fit the best; remove the slot points it explains (within ``inlier_m``); while the
+    unexplained remainder is large (fraction and size of its largest connected cluster),
+    ask again for that cluster and fit again. Returns the accepted registrations in the
+    order they were fitted (may be empty). Reconciliation chooses between one large
+    asset and several small ones.
     """
     config = config or RegistrationConfig()
     ec = explain_config or ExplainConfig()
     rng = rng if rng is not None else np.random.default_rng(0)
     if slot.n_points < MIN_SLOT_POINTS:
         raise ValueError(f"slot {slot.slot_id}: too few points to explain ({slot.n_points}, need {MIN_SLOT_POINTS})")
-    cache = _cache_for(library, config)
     pts = np.asarray(slot.points_world, dtype=np.float64)
-    cols = np.asarray(slot.colors) if len(slot.colors) == len(pts) else None
     remaining = np.arange(len(pts))
     out: list[Registration] = []
     while len(out) < ec.max_objects and len(remaining) >= MIN_SLOT_POINTS:
         sub_pts = pts[remaining]
-        matches = _candidates(retriever, sub_pts, None if cols is None else cols[remaining], ec, category,
-                              config.floor_z)
+        matches = candidates_for(remaining)
         if not matches:
             break
-        ranked = rank_candidates(slot, matches, library, config, rng, cache, points_world=sub_pts)
+        ranked = rank_candidates(slot, matches, cache.library, config, rng, cache, points_world=sub_pts)
         if not ranked:
             break
         best = ranked[0]
@@ -154,18 +145,3 @@ def explain(slot: Slot, library, retriever, config: RegistrationConfig | None = 
                   slot.slot_id, len(left), len(pts), best.asset_id)
         remaining = cluster
     return out
-
-
-def _candidates(retriever, points, colors, ec: ExplainConfig, category: str | None,
-                floor_z: float | None) -> list[AssetMatch]:
-    """Top-k, plus the best few of every category (so a mixed slot gets each kind tried);
-    heights measured from the registration's floor."""
-    matches = retriever.query_points(points, colors, k=ec.k, category=category, floor_z=floor_z)
-    seen = {m.asset_id for m in matches}
-    if category is None and ec.per_category_k > 0:
-        for cat in sorted(retriever.index.categories_set):
-            for m in retriever.query_points(points, colors, k=ec.per_category_k, category=cat, floor_z=floor_z):
-                if m.asset_id not in seen:
-                    seen.add(m.asset_id)
-                    matches.append(AssetMatch(m.asset_id, m.score, len(matches)))
-    return matches

@@ -4,8 +4,8 @@ An :class:`Embedder` embeds the rendered views of library assets (at index time)
 slot's observation (at query time) into the same space, where a higher inner product
 means a more similar object. The embedded default, :class:`GeometricEmbedder`, needs no
 model weights: it describes the shape of a partial point cloud with yaw-invariant
-histograms, plus a little colour. Image embedders (CLIP, a later issue) implement the
-same protocol and announce themselves with ``is_available()``.
+histograms, plus a little colour. Image embedders implement the same protocol; every
+embedder is a backend of :mod:`assetmap.backends` (``availability`` / ``from_config``).
 """
 
 from __future__ import annotations
@@ -14,13 +14,17 @@ import hashlib
 import json
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
-from typing import Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
 
+from assetmap.backends import Availability
 from assetmap.geometry.voxels import pack_keys, voxel_keys
 from assetmap.retrieval.views import AssetView
 from assetmap.types import Slot
+
+if TYPE_CHECKING:
+    from assetmap.config import MapperConfig
 
 __all__ = ["Embedder", "GeometricEmbedder", "GeometricEmbedderConfig", "available_embedders", "make_embedder"]
 
@@ -39,8 +43,10 @@ class Embedder(Protocol):
         ...
 
     def embed_points(self, points: np.ndarray, colors: np.ndarray | None = None,
-                     floor_z: float | None = None) -> np.ndarray:
-        """(dim,) float32 unit embedding of (N, 3) points (z up, metres) and (N, 3) uint8 colours."""
+                     floor_z: float | None = None) -> np.ndarray | None:
+        """(dim,) float32 unit embedding of (N, 3) points (z up, metres) and (N, 3) uint8
+        colours, or None for an embedder that needs images (retrieval then reuses the
+        whole slot's candidates for a part of it)."""
         ...
 
     def embed_views(self, views: Sequence[AssetView]) -> np.ndarray:
@@ -48,7 +54,8 @@ class Embedder(Protocol):
         ...
 
     def embed_slot(self, slot: Slot, floor_z: float | None = None) -> np.ndarray:
-        """(dim,) float32 unit embedding of a slot's observation."""
+        """(dim,) float32 unit embedding of a slot's observation (its points, colours,
+        crops and views: each embedder uses what it understands)."""
         ...
 
 
@@ -138,9 +145,13 @@ class GeometricEmbedder:
         self._scales = [np.sqrt(w / total) for _, _, w in self._blocks]
         self.dim = int(sum(n for _, n, _ in self._blocks))
 
-    @staticmethod
-    def is_available() -> bool:
-        return True
+    @classmethod
+    def availability(cls, config) -> Availability:
+        return Availability(True)
+
+    @classmethod
+    def from_config(cls, config, context) -> GeometricEmbedder:
+        return cls(config.retrieval.geometric)
 
     def config_dict(self) -> dict:
         return asdict(self.config)
@@ -275,18 +286,19 @@ def _color_hist(colors: np.ndarray, hue_bins: int) -> np.ndarray:
     return np.concatenate([hh, gh]) / max(len(rgb), 1)
 
 
-_EMBEDDERS: dict[str, type] = {"geometric": GeometricEmbedder}
-
-
 def available_embedders() -> list[str]:
-    """Names of the embedders that can load here."""
-    return [n for n, cls in _EMBEDDERS.items() if cls.is_available()]
+    """Names of the registered embedders that can load here."""
+    from assetmap import backends
+    from assetmap.config import MapperConfig
+
+    cfg = MapperConfig()
+    return [n for n in backends.names("embedder") if backends.availability("embedder", n, cfg)]
 
 
-def make_embedder(name: str = "geometric", config: object | None = None) -> Embedder:
-    """Build an embedder by name (``geometric``; ``clip`` arrives with a later issue)."""
-    if name == "clip":
-        raise ValueError("embedder 'clip' is not implemented yet (later issue); use 'geometric'")
-    if name not in _EMBEDDERS:
-        raise ValueError(f"unknown embedder {name!r}; choose from {sorted(_EMBEDDERS)}")
-    return _EMBEDDERS[name](config) if config is not None else _EMBEDDERS[name]()
+def make_embedder(name: str = "geometric", config: MapperConfig | None = None) -> Embedder:
+    """Build a registered embedder by name (or ``auto``), configured from ``config``
+    (default: the default ``MapperConfig``); see :mod:`assetmap.backends`."""
+    from assetmap import backends
+    from assetmap.config import MapperConfig
+
+    return backends.build("embedder", name, config or MapperConfig())

@@ -1,0 +1,164 @@
+"""Fitting: retrieve candidates for the slots that gathered enough new evidence, register
+them, explain each slot with one or several assets, and keep the results as candidates.
+
+A slot is fitted once it has been seen in ``slot_min_frames`` frames with
+``slot_min_points`` points, and refitted when its point count grew by ``refit_growth``
+(``final_refit_growth`` at the end of the run). Every fit is seeded by its slot id, so a
+resumed run refits a slot exactly as the uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from assetmap.geometry.boxes import OrientedBox
+from assetmap.reconcile.clusters import Candidate
+from assetmap.reconcile.hulls import HullCache
+from assetmap.registration.model import ModelCache
+from assetmap.registration.rerank import explain
+from assetmap.stages.contracts import FitUpdate
+from assetmap.stages.retrieval import NOT_IN_LIBRARY, RetrievalStage
+from assetmap.tracking.slots import SlotState
+from assetmap.types import Registration
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class SlotFit:
+    """The last fit of one slot: the slot's version and size then, and its candidates."""
+
+    version: int
+    n_points: int
+    candidates: list[Candidate] = field(default_factory=list)
+
+
+class FittingStage:
+    """Owns every slot's candidates (see the module docstring).
+
+    Args:
+        config: the ``MapperConfig`` (slot readiness, registration, explanation).
+        library: the asset library.
+        retrieval: the retrieval stage.
+        hulls: the library's hull cache (candidate boxes).
+    """
+
+    def __init__(self, config, library, retrieval: RetrievalStage, hulls: HullCache):
+        self.config = config
+        self.library = library
+        self.retrieval = retrieval
+        self.hulls = hulls
+        self.registration = dataclasses.replace(config.registration)  # floor height set per pass
+        self.models = ModelCache(library, self.registration)
+        self.fits: dict[int, SlotFit] = {}
+        self._next_cand = 0
+
+    def candidates(self) -> list[Candidate]:
+        """Every slot's candidates, by slot id then fit order."""
+        return [c for sid in sorted(self.fits) for c in self.fits[sid].candidates]
+
+    def _due(self, s: SlotState, force: bool) -> bool:
+        cfg = self.config
+        if len(s.frames) < cfg.slot_min_frames or s.n_points < cfg.slot_min_points:
+            return False
+        fit = self.fits.get(s.slot_id)
+        if fit is None:
+            return True
+        if force:
+            return s.n_points > (1.0 + cfg.final_refit_growth) * fit.n_points
+        return fit.version != s.version and s.n_points > (1.0 + cfg.refit_growth) * fit.n_points
+
+    def fit(self, slots: dict[int, SlotState], floor_z: float | None, force: bool = False) -> FitUpdate:
+        """Fit the slots that are due (``force``: the end of the run's rule); slots merged
+        away lose their candidates."""
+        import open3d as o3d
+
+        self.registration.floor_z = floor_z
+        t_start, r_start = time.perf_counter(), self.retrieval.elapsed_s
+        fitted = []
+        for sid in sorted(slots):
+            s = slots[sid]
+            if not self._due(s, force):
+                continue
+            slot = s.to_slot()
+            category = self.retrieval.category_for(slot)
+            if category == NOT_IN_LIBRARY:
+                self.fits[sid] = SlotFit(s.version, s.n_points)
+                continue
+            fitted.append(sid)
+            # Seeded by the slot (ours and Open3D's global generator, which FGR's tuple test
+            # draws from), so a resumed run refits a slot exactly as the uninterrupted one.
+            o3d.utility.random.seed(sid)
+            source, scores = self.retrieval.candidates_for(slot, category, floor_z)
+            try:
+                regs = explain(slot, self.models, source, self.registration, self.config.explain,
+                               np.random.default_rng(sid))
+            except ValueError as e:
+                log.debug("slot %d not fitted: %s", sid, e)
+                regs = []
+            self.fits[sid] = SlotFit(s.version, s.n_points, [
+                self._candidate(sid, part, reg, scores.get(reg.asset_id, 0.0)) for part, reg in enumerate(regs)])
+        for sid in [k for k in self.fits if k not in slots]:
+            del self.fits[sid]
+        total = time.perf_counter() - t_start
+        retrieval_s = self.retrieval.elapsed_s - r_start
+        return FitUpdate(tuple(fitted), retrieval_s, max(0.0, total - retrieval_s))
+
+    def _candidate(self, slot_id: int, part: int, reg: Registration, retrieval_score: float,
+                   cand_id: int | None = None) -> Candidate:
+        """A candidate with its placed box; a new id unless ``cand_id`` (a restored one) is given."""
+        if cand_id is None:
+            cand_id = self._next_cand
+            self._next_cand += 1
+        asset = self.library[reg.asset_id]
+        box = placed_box(asset.extents, reg.T_world_asset, reg.scale, self.hulls.box_offset(asset.asset_id))
+        return Candidate(cand_id, slot_id, asset, reg, box, retrieval_score, part=part)
+
+    # --- checkpoint part ----------------------------------------------------------
+
+    def state(self) -> dict[str, Any]:
+        return {
+            "next_candidate": self._next_cand,
+            "fits": {str(sid): {"version": f.version, "points": f.n_points,
+                                "candidates": [_candidate_to_dict(c) for c in f.candidates]}
+                     for sid, f in sorted(self.fits.items())},
+        }
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        self._next_cand = int(state["next_candidate"])
+        self.fits = {}
+        for sid_str, f in state["fits"].items():
+            sid = int(sid_str)
+            cands = []
+            for d in f["candidates"]:
+                reg = Registration(d["asset_id"], np.asarray(d["T_world_asset"]), np.asarray(d["scale"]),
+                                   d["fitness"], d["rmse"], d["coverage"])
+                cands.append(self._candidate(sid, int(d["part"]), reg, float(d["retrieval_score"]),
+                                             cand_id=int(d["cand_id"])))
+            self.fits[sid] = SlotFit(int(f["version"]), int(f["points"]), cands)
+
+
+def _candidate_to_dict(c: Candidate) -> dict[str, Any]:
+    r = c.registration
+    return {"cand_id": c.cand_id, "part": c.part, "retrieval_score": c.retrieval_score, "asset_id": r.asset_id,
+            "T_world_asset": r.T_world_asset.tolist(), "scale": r.scale.tolist(), "fitness": r.fitness,
+            "rmse": r.rmse, "coverage": r.coverage}
+
+
+def placed_box(extents: np.ndarray, T_world_asset: np.ndarray, scale: np.ndarray,
+               box_offset: np.ndarray | None = None) -> OrientedBox:
+    """World box of an asset (axis-aligned extents in its own frame) at a pose and scale.
+
+    ``box_offset`` is the centre of the asset's bounding box in its own frame (default:
+    the footprint centre at half height, the library's origin convention).
+    """
+    size = np.asarray(extents, float) * np.asarray(scale, float)
+    centre_local = (np.array([0.0, 0.0, extents[2] / 2]) if box_offset is None else box_offset) * scale
+    centre = T_world_asset[:3, :3] @ centre_local + T_world_asset[:3, 3]
+    return OrientedBox(centre, size, T_world_asset[:3, :3])
