@@ -7,8 +7,13 @@ the "odometry drift" rows map the same frames with the drifting odometry the syn
 sensor records. Ablations (without retrieval re-ranking, without reconciliation, without
 settling, with the ground-truth segmentation oracle) run on --ablation-scenes.
 
-    .venv/bin/python benchmarks/accuracy.py [--scenes small_office hallway lounge]
-        [--seeds 0 1 2] [--stride 1] [--ablation-scenes small_office] [--quick]
+    .venv/bin/python benchmarks/accuracy.py [--split in_library|unseen|both]
+        [--scenes small_office hallway lounge] [--seeds 0 1 2] [--stride 1]
+        [--ablation-scenes small_office] [--quick]
+
+``--split`` picks the scene kinds (``assetmap.synth.splits``): ``in_library`` (the
+built-in scenes), ``unseen`` (furnished only with models outside the library) or
+``both`` (default); ``--scenes`` overrides it. Both splits are reported separately.
 
 Writes benchmarks/results/accuracy.json and accuracy.md. Intermediate sequences and
 runs live in benchmarks/.cache/ (delete it to start afresh).
@@ -30,6 +35,7 @@ from assetmap.evaluation.tables import aggregate, markdown_report
 from assetmap.io.atomic import atomic_write_text, write_json
 from assetmap.io.folder import FolderSource
 from assetmap.pipeline import run_sequence
+from assetmap.synth.splits import SPLITS, kinds_of, split_of
 
 HERE = Path(__file__).parent
 OUT = HERE / "results"
@@ -82,7 +88,8 @@ def run_one(library: AssetLibrary, seq: Path, variant: str, stride: int) -> tupl
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--scenes", nargs="+", default=["small_office", "hallway", "lounge"])
+    ap.add_argument("--split", choices=["in_library", "unseen", "both"], default="both")
+    ap.add_argument("--scenes", nargs="+", default=None, help="scene kinds (default: those of --split)")
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     ap.add_argument("--stride", type=int, default=1, help="use every N-th frame of each sequence")
     ap.add_argument("--frames", type=int, default=None, help="frames per synthetic sequence (default: scene's)")
@@ -91,6 +98,8 @@ def main() -> None:
     args = ap.parse_args()
     if args.quick:
         args.scenes, args.seeds, args.stride, args.ablation_scenes = ["small_office"], [0], 2, []
+    if args.scenes is None:
+        args.scenes = list(kinds_of(args.split))
 
     lib_dir = CACHE / "library"
     library = AssetLibrary.load(lib_dir) if (lib_dir / "catalog.json").exists() else build_library(lib_dir, 0)
@@ -118,13 +127,20 @@ def main() -> None:
             agg = aggregate(ds)
             label = "assetmap (localised)" if variant == "full" else f"assetmap, {variant}"
             rows.append((scene, f"{label} ({len(ds)} seeds)", agg))
-            summary.setdefault(variant, {})[scene] = {"runs": infos[variant][scene], "aggregate": agg.to_dict()
-                                                      if hasattr(agg, "to_dict") else dataclasses.asdict(agg)}
+            summary.setdefault(variant, {})[scene] = {"split": split_of(scene), "runs": infos[variant][scene],
+                                                      "aggregate": agg.to_dict() if hasattr(agg, "to_dict")
+                                                      else dataclasses.asdict(agg)}
     meta = {"machine": platform.platform(), "python": platform.python_version(), "seeds": args.seeds,
             "stride": args.stride, "frames": args.frames, "note": "synthetic scenes, embedded default backends"}
     OUT.mkdir(exist_ok=True)
-    write_json(OUT / "accuracy.json", {"schema": "assetmap.bench.accuracy/1", "meta": meta, "variants": summary})
-    md = markdown_report(rows, title="Accuracy on the synthetic scenes (mean ± std over seeds)")
+    splits = {name: [s for s in args.scenes if s in kinds] for name, kinds in SPLITS.items()}
+    write_json(OUT / "accuracy.json", {"schema": "assetmap.bench.accuracy/1", "meta": meta,
+                                       "splits": {k: v for k, v in splits.items() if v}, "variants": summary})
+    md = "# Accuracy on the synthetic scenes (mean ± std over seeds)\n\n"
+    for name, kinds in splits.items():
+        if kinds:
+            md += markdown_report([r for r in rows if r[0] in kinds], title=f"Split: {name}").replace("# ", "## ", 1)
+            md += "\n"
     md += "\n" + "\n".join(f"- {k}: {v}" for k, v in meta.items()) + "\n"
     atomic_write_text(OUT / "accuracy.md", md)
     print(md)
