@@ -19,6 +19,7 @@ import tyro
 # Order = order in `assetmap --help`.
 GROUP_MODULES = [
     "assetmap.commands.pipeline",
+    "assetmap.commands.batch",
     "assetmap.commands.info",
     "assetmap.commands.eval",
     "assetmap.commands.view",

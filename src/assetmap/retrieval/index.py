@@ -5,10 +5,20 @@ vectors searched by inner product (``IndexFlatIP``; HNSW or IVF for large librar
 A query embeds the slot, finds the nearest rows and scores each asset by its best view.
 
 The index is written to ``<library>/index/<embedder>.faiss`` with a sidecar
-``<embedder>.json`` (schema ``assetmap.index/1``) holding the row -> asset map, the
-asset categories, the embedder name and config hash, the view config and a hash of the
-catalog (asset metadata and mesh file contents). :meth:`AssetIndex.load_or_build`
-rebuilds it when any of those changed.
+``<embedder>.json`` (schema ``assetmap.index/2``) holding the row -> asset map, the
+asset categories, each asset's mesh hash, the embedder name and config hash, the view
+config and a hash of the catalog (asset metadata and mesh file contents).
+
+Every asset's rows come from one function, :func:`embed_asset` (render the views, embed
+them, drop views that saw nothing), whether the assets are embedded here one after the
+other (:func:`embed_assets`) or in Ray tasks over shards of the library
+(:func:`assetmap.batch.index.ray_embed_assets`); :meth:`AssetIndex.from_embeddings`
+assembles the rows in asset-id order, so both give the same index, bit for bit.
+
+The saved index doubles as a per-asset embedding cache keyed by the mesh hash (given the
+embedder config hash and the view config): :meth:`AssetIndex.refresh` embeds only the
+assets whose mesh is new or changed, and :meth:`AssetIndex.update_cache` (behind
+:meth:`AssetIndex.load_or_build`) loads, refreshes or rebuilds the cache and says why.
 """
 
 from __future__ import annotations
@@ -16,7 +26,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
@@ -30,11 +40,13 @@ from assetmap.types import Asset, AssetMatch, Slot
 
 log = logging.getLogger(__name__)
 
-INDEX_SCHEMA = "assetmap.index/1"
+INDEX_SCHEMA = "assetmap.index/2"
+"""/2 added ``mesh_hashes`` (the per-asset key of the incremental refresh); /1 caches are rebuilt."""
 
 _UNSET = object()  # "use the retriever's own floor height"
 
-__all__ = ["INDEX_SCHEMA", "AssetIndex", "IndexConfig", "LibraryLike", "Retriever", "catalog_hash"]
+__all__ = ["INDEX_SCHEMA", "AssetIndex", "EmbedMany", "IndexConfig", "IndexUpdate", "LibraryLike", "Retriever",
+           "catalog_hash", "embed_asset", "embed_assets", "mesh_hash"]
 
 
 class LibraryLike(Protocol):
@@ -88,6 +100,76 @@ def catalog_hash(library: Iterable[Asset]) -> str:
     return h.hexdigest()[:16]
 
 
+def mesh_hash(library: LibraryLike, asset: Asset) -> str:
+    """The key of an asset's embeddings: the sha256 (hex) of its mesh file, as the library's
+    catalog records it (``entry(id)["sha256"]``, written with the file) or else computed
+    from the file itself. The views and hence the rows depend on the mesh alone."""
+    entry = getattr(library, "entry", None)
+    if callable(entry):
+        try:
+            recorded = entry(asset.asset_id).get("sha256")
+        except KeyError:  # an asset without a catalog entry (a library assembled in memory)
+            recorded = None
+        if recorded:
+            return str(recorded)
+    if asset.mesh_path is None or not Path(asset.mesh_path).is_file():
+        raise ValueError(f"asset {asset.asset_id!r}: mesh file {asset.mesh_path} not found")
+    return hashlib.sha256(Path(asset.mesh_path).read_bytes()).hexdigest()
+
+
+def embed_asset(mesh, embedder: Embedder, views: ViewConfig, asset_id: str = "?") -> np.ndarray:
+    """The index rows of one asset: (V, dim) float32 unit embeddings of its rendered
+    views, in view order, views that saw nothing dropped.
+
+    The one per-asset function of every build (serial, sharded, incremental).
+
+    Raises:
+        ValueError: no view of the mesh hit anything.
+    """
+    emb = np.asarray(embedder.embed_views(render_asset_views(mesh, views)), dtype=np.float32)
+    keep = np.linalg.norm(emb, axis=1) > 0.5  # views that saw nothing have zero rows
+    if not keep.any():
+        raise ValueError(f"asset {asset_id!r}: no view of its mesh hit anything")
+    return np.ascontiguousarray(emb[keep])
+
+
+EmbedMany = Callable[[LibraryLike, Sequence[str], Embedder, ViewConfig, Callable[[str], None] | None],
+                     dict[str, np.ndarray]]
+"""``embed_many(library, asset_ids, embedder, views, on_asset) -> {asset_id: (V, dim) rows}``:
+how a build embeds the assets it needs (:func:`embed_assets` here, or Ray tasks)."""
+
+
+def embed_assets(library: LibraryLike, asset_ids: Sequence[str], embedder: Embedder, views: ViewConfig,
+                 on_asset: Callable[[str], None] | None = None) -> dict[str, np.ndarray]:
+    """:func:`embed_asset` for each of ``asset_ids``, one after the other, in this process;
+    ``on_asset(id)`` after each (progress)."""
+    out: dict[str, np.ndarray] = {}
+    for asset_id in asset_ids:
+        out[asset_id] = embed_asset(library.mesh(asset_id), embedder, views, asset_id)
+        if on_asset is not None:
+            on_asset(asset_id)
+    return out
+
+
+@dataclass
+class IndexUpdate:
+    """What :meth:`AssetIndex.refresh` or :meth:`AssetIndex.update_cache` did.
+
+    Attributes:
+        index: the up-to-date index.
+        embedded: ids of the assets rendered and embedded now (new or changed meshes).
+        reused: ids of the assets whose rows came from the previous index (same mesh hash).
+        removed: ids in the previous index that are no longer in the library.
+        reason: why the cache was not used as it was (None: it was fresh).
+    """
+
+    index: AssetIndex
+    embedded: list[str] = field(default_factory=list)
+    reused: list[str] = field(default_factory=list)
+    removed: list[str] = field(default_factory=list)
+    reason: str | None = None
+
+
 @dataclass
 class AssetIndex:
     """Embeddings of all views of a library, with the row -> asset map.
@@ -98,6 +180,9 @@ class AssetIndex:
         asset_ids: ids of the indexed assets.
         categories: category of each asset (aligned with ``asset_ids``).
         meta: embedder name, config hash, catalog hash, view config.
+        config: how the index is searched (and its views rendered).
+        mesh_hashes: :func:`mesh_hash` of each asset (aligned with ``asset_ids``); empty
+            for an index assembled from bare vectors, which then cannot be refreshed.
     """
 
     vectors: np.ndarray
@@ -106,6 +191,7 @@ class AssetIndex:
     categories: list[str]
     meta: dict = field(default_factory=dict)
     config: IndexConfig = field(default_factory=IndexConfig)
+    mesh_hashes: list[str] = field(default_factory=list)
     _faiss: object = field(default=None, repr=False)
     _by_category: dict = field(default_factory=dict, repr=False)
 
@@ -116,6 +202,8 @@ class AssetIndex:
             raise ValueError(f"AssetIndex: {self.vectors.shape} vectors for {len(self.row_asset)} rows")
         if len(self.asset_ids) != len(self.categories):
             raise ValueError("AssetIndex: asset_ids and categories differ in length")
+        if self.mesh_hashes and len(self.mesh_hashes) != len(self.asset_ids):
+            raise ValueError("AssetIndex: asset_ids and mesh_hashes differ in length")
         if len(self.asset_ids) == 0:
             raise ValueError("AssetIndex: the library is empty")
         self._views_per_asset = int(np.bincount(self.row_asset).max())
@@ -136,23 +224,31 @@ class AssetIndex:
 
     @classmethod
     def build(cls, library: LibraryLike, embedder: Embedder, config: IndexConfig | None = None,
-              on_asset: Callable[[str], None] | None = None) -> AssetIndex:
-        """Render and embed every asset of ``library``; ``on_asset(id)`` after each (progress)."""
+              on_asset: Callable[[str], None] | None = None, embed_many: EmbedMany | None = None) -> AssetIndex:
+        """Render and embed every asset of ``library``; ``on_asset(id)`` after each (progress).
+
+        ``embed_many`` embeds the assets (default :func:`embed_assets`, in this process;
+        :func:`assetmap.batch.index.ray_embed_assets` gives Ray tasks over shards).
+        """
         config = config or IndexConfig()
         assets = sorted(library, key=lambda a: a.asset_id)
         if not assets:
             raise ValueError(f"{getattr(library, 'root', 'library')}: the asset library is empty")
-        vectors, rows = [], []
-        for i, asset in enumerate(assets):
-            views = render_asset_views(library.mesh(asset.asset_id), config.views)
-            emb = embedder.embed_views(views)
-            keep = np.linalg.norm(emb, axis=1) > 0.5  # views that saw nothing have zero rows
-            if not keep.any():
-                raise ValueError(f"asset {asset.asset_id!r}: no view of its mesh hit anything")
-            vectors.append(emb[keep])
-            rows.append(np.full(int(keep.sum()), i))
-            if on_asset is not None:
-                on_asset(asset.asset_id)
+        rows = (embed_many or embed_assets)(library, [a.asset_id for a in assets], embedder, config.views, on_asset)
+        return cls.from_embeddings(library, rows, embedder, config)
+
+    @classmethod
+    def from_embeddings(cls, library: LibraryLike, rows: dict[str, np.ndarray], embedder: Embedder,
+                        config: IndexConfig, mesh_hashes: dict[str, str] | None = None) -> AssetIndex:
+        """Assemble the index of ``library`` from each asset's rows (``{id: (V, dim)}``,
+        :func:`embed_asset`'s output), in asset-id order: the same rows give the same
+        index whatever computed them and in whatever order they arrived."""
+        assets = sorted(library, key=lambda a: a.asset_id)
+        missing = [a.asset_id for a in assets if a.asset_id not in rows]
+        if missing:
+            raise ValueError(f"AssetIndex.from_embeddings: no rows for {len(missing)} assets (first {missing[0]!r})")
+        if mesh_hashes is None:
+            mesh_hashes = {a.asset_id: mesh_hash(library, a) for a in assets}
         meta = {
             "embedder": embedder.name,
             "embedder_config": embedder.config_dict(),
@@ -160,8 +256,60 @@ class AssetIndex:
             "catalog_hash": catalog_hash(library),
             "index": config.to_dict(),
         }
-        return cls(np.concatenate(vectors), np.concatenate(rows), [a.asset_id for a in assets],
-                   [a.category for a in assets], meta, config)
+        vectors = np.concatenate([rows[a.asset_id] for a in assets])
+        row_asset = np.concatenate([np.full(len(rows[a.asset_id]), i, dtype=np.int64) for i, a in enumerate(assets)])
+        return cls(vectors, row_asset, [a.asset_id for a in assets], [a.category for a in assets], meta, config,
+                   [mesh_hashes[a.asset_id] for a in assets])
+
+    def asset_rows(self) -> dict[str, np.ndarray]:
+        """Each asset's rows, ``{id: (V, dim) float32}`` (views in their build order)."""
+        order = np.argsort(self.row_asset, kind="stable")
+        bounds = np.searchsorted(self.row_asset[order], np.arange(len(self.asset_ids) + 1))
+        return {aid: self.vectors[order[bounds[i]:bounds[i + 1]]] for i, aid in enumerate(self.asset_ids)}
+
+    def refresh(self, library: LibraryLike, embedder: Embedder, on_asset: Callable[[str], None] | None = None,
+                embed_many: EmbedMany | None = None, on_plan: Callable[[int], None] | None = None) -> IndexUpdate:
+        """This index brought up to date with ``library``, embedding only what changed.
+
+        An asset whose mesh hash has rows in this index reuses them (a renamed or copied
+        asset too); new and changed meshes are embedded (``embed_many``, default
+        :func:`embed_assets`; ``on_asset(id)`` after each); assets gone from the library
+        are dropped. Categories come from the library. When the embedder config or the
+        view config differ from the ones this index was built with, or the index has no
+        mesh hashes, every asset is embedded again. The result is the index a full
+        :meth:`build` would give. ``on_plan(n)`` is told how many assets will be embedded
+        before the first one is. Nothing is written (see :meth:`update_cache`).
+        """
+        assets = sorted(library, key=lambda a: a.asset_id)
+        if not assets:
+            raise ValueError(f"{getattr(library, 'root', 'library')}: the asset library is empty")
+        reason = self._incompatibility(embedder)
+        cached: dict[str, np.ndarray] = {}
+        if reason is None:
+            by_id = self.asset_rows()
+            cached = {h: by_id[aid] for aid, h in zip(self.asset_ids, self.mesh_hashes, strict=True)}
+        hashes = {a.asset_id: mesh_hash(library, a) for a in assets}
+        todo = [a.asset_id for a in assets if hashes[a.asset_id] not in cached]
+        if on_plan is not None:
+            on_plan(len(todo))
+        new_rows = (embed_many or embed_assets)(library, todo, embedder, self.config.views, on_asset) if todo else {}
+        rows = {aid: new_rows[aid] if aid in new_rows else cached[hashes[aid]] for aid in hashes}
+        index = AssetIndex.from_embeddings(library, rows, embedder, self.config, hashes)
+        removed = sorted(set(self.asset_ids) - set(hashes))
+        reused = [aid for aid in hashes if aid not in new_rows]
+        if reason is None and index.meta["catalog_hash"] != self.meta.get("catalog_hash"):
+            reason = "catalog changed"
+        return IndexUpdate(index, todo, reused, removed, reason)
+
+    def _incompatibility(self, embedder: Embedder) -> str | None:
+        """Why this index's rows cannot be reused for ``embedder`` and ``self.config``, or None."""
+        if self.meta.get("config_hash") != config_hash(embedder):
+            return "embedder config changed"
+        if self.meta.get("index", {}).get("views") != _jsonable(self.config.views.to_dict()):
+            return "view config changed"
+        if not self.mesh_hashes:
+            return "no mesh hashes"
+        return None
 
     @staticmethod
     def paths(library_root: str | Path, embedder_name: str) -> tuple[Path, Path]:
@@ -180,6 +328,7 @@ class AssetIndex:
             "schema": INDEX_SCHEMA, **self.meta,
             "dim": int(self.vectors.shape[1]),
             "asset_ids": self.asset_ids, "categories": self.categories,
+            "mesh_hashes": self.mesh_hashes,
             "row_asset": self.row_asset.tolist(),
         }, indent=None)
         return faiss_path
@@ -204,38 +353,71 @@ class AssetIndex:
         if len(row_asset) != len(vectors):
             raise ValueError(f"{json_path}: {len(row_asset)} rows listed, {len(vectors)} in {faiss_path.name}")
         asset_ids, categories = meta.pop("asset_ids"), meta.pop("categories")
+        mesh_hashes = meta.pop("mesh_hashes", None)
+        if not isinstance(mesh_hashes, list) or len(mesh_hashes) != len(asset_ids):
+            raise ValueError(f"{json_path}: mesh_hashes missing or not one per asset")
         for k in ("schema", "dim"):
             meta.pop(k, None)
-        return cls(vectors, row_asset, asset_ids, categories, meta, config or IndexConfig())
+        return cls(vectors, row_asset, asset_ids, categories, meta, config or IndexConfig(), mesh_hashes)
 
     @classmethod
     def load_or_build(cls, library: LibraryLike, embedder: Embedder | None = None,
                       config: IndexConfig | None = None, rebuild: bool = False,
-                      on_asset: Callable[[str], None] | None = None) -> AssetIndex:
-        """The cached index of ``library`` if it is fresh, else build and save a new one.
+                      on_asset: Callable[[str], None] | None = None,
+                      embed_many: EmbedMany | None = None) -> AssetIndex:
+        """The cached index of ``library`` if it is fresh, else refreshed or rebuilt, and saved
+        (:meth:`update_cache`)."""
+        return cls.update_cache(library, embedder, config, rebuild, on_asset, embed_many).index
 
-        Fresh means: same embedder name and config hash, same view config and same
-        catalog hash (asset metadata and mesh file contents).
+    @classmethod
+    def update_cache(cls, library: LibraryLike, embedder: Embedder | None = None,
+                     config: IndexConfig | None = None, rebuild: bool = False,
+                     on_asset: Callable[[str], None] | None = None,
+                     embed_many: EmbedMany | None = None,
+                     on_plan: Callable[[int], None] | None = None) -> IndexUpdate:
+        """Bring the cache at ``<library>/index/`` up to date and say what that took.
+
+        Fresh (same schema, embedder name and config hash, view config and catalog hash):
+        loaded as it is. Only the catalog changed: :meth:`refresh` (only new or changed
+        meshes are embedded). Anything else (no cache, an old schema, another embedder or
+        view config, an unreadable file, ``rebuild``): every asset is embedded. The
+        result is saved atomically. ``on_plan(n)`` is told how many assets will be
+        embedded before the first one is; ``on_asset(id)`` after each.
         """
         embedder = embedder or make_embedder()
         config = config or IndexConfig()
         if len(library) == 0:
             raise ValueError(f"{library.root}: the asset library is empty")
         faiss_path, json_path = cls.paths(library.root, embedder.name)
+        reason = "rebuild requested" if rebuild else "no cached index"
+        previous = None
         if not rebuild and faiss_path.is_file() and json_path.is_file():
             reason = _stale_reason(json_path, embedder, config, library)
-            if reason is None:
+            if reason in (None, "catalog changed"):
                 try:
-                    index = cls.load(library.root, embedder.name, config)
-                    log.info("loaded index %s (%d rows)", faiss_path, len(index.vectors))
-                    return index
+                    previous = cls.load(library.root, embedder.name, config)
                 except ValueError as e:
                     reason = str(e)
-            log.info("rebuilding index %s: %s", faiss_path, reason)
-        index = cls.build(library, embedder, config, on_asset)
-        index.save(library.root)
-        log.info("built index %s: %d assets, %d rows", faiss_path, len(index.asset_ids), len(index.vectors))
-        return index
+            if reason is None and previous is not None:
+                log.info("loaded index %s (%d rows)", faiss_path, len(previous.vectors))
+                if on_plan is not None:
+                    on_plan(0)
+                return IndexUpdate(previous, [], list(previous.asset_ids), [], None)
+        if previous is not None:
+            update = previous.refresh(library, embedder, on_asset, embed_many, on_plan)
+            update.reason = reason
+            log.info("refreshed index %s (%s): embedded %d assets, reused %d, removed %d", faiss_path, reason,
+                     len(update.embedded), len(update.reused), len(update.removed))
+        else:
+            log.info("building index %s: %s", faiss_path, reason)
+            if on_plan is not None:
+                on_plan(len(library))
+            index = cls.build(library, embedder, config, on_asset, embed_many)
+            update = IndexUpdate(index, list(index.asset_ids), [], [], reason)
+        update.index.save(library.root)
+        log.info("saved index %s: %d assets, %d rows", faiss_path, len(update.index.asset_ids),
+                 len(update.index.vectors))
+        return update
 
     # -- search ---------------------------------------------------------------------------
 
@@ -295,11 +477,16 @@ def _stale_reason(json_path: Path, embedder: Embedder, config: IndexConfig, libr
         return "old schema"
     if meta.get("config_hash") != config_hash(embedder):
         return "embedder config changed"
-    if meta.get("index", {}).get("views") != json.loads(json.dumps(config.views.to_dict())):
+    if meta.get("index", {}).get("views") != _jsonable(config.views.to_dict()):
         return "view config changed"
     if meta.get("catalog_hash") != catalog_hash(library):
         return "catalog changed"
     return None
+
+
+def _jsonable(d: dict) -> dict:
+    """``d`` as it reads back from JSON (tuples become lists), for comparing with a sidecar."""
+    return json.loads(json.dumps(d))
 
 
 def _make_faiss(vectors: np.ndarray, config: IndexConfig):

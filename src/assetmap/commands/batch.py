@@ -1,0 +1,97 @@
+"""``assetmap batch``: map many sequences as Ray tasks (a local Ray, or a cluster)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import tyro
+
+from assetmap.batch.cluster import RayConfig
+
+
+@dataclass
+class Batch:
+    """Map many sequences, one Ray task each, into OUT/<name>/ exactly as `assetmap run` would;
+    finished runs are skipped on a rerun, failed tasks retried then reported; OUT/summary.json
+    and a table give per-sequence objects, time and errors."""
+
+    sequences: tyro.conf.Positional[list[Path]]
+    """Sequence folders or recordings (see `assetmap run`); each writes OUT/<its name>/."""
+    assets: Path
+    """Asset library folder (with catalog.json)."""
+    out: Path
+    """Output folder: one run folder per sequence, summary.json."""
+    ray: RayConfig = field(default_factory=RayConfig)
+    """The Ray cluster and each task's CPUs, memory and retries."""
+    format: str = "auto"
+    """Input format of every sequence: auto, folder, tum, scannet, 7scenes, rosbag, realsense."""
+    preset: Literal["default", "fast", "paper"] = "default"
+    """Named configuration (see assetmap.config.preset)."""
+    stride: int = 1
+    """Use every N-th frame."""
+    max_frames: int | None = None
+    """Stop after this many frames of each sequence."""
+    no_settle: bool = False
+    """Skip physics settling."""
+    poses: Literal["recorded", "ground_truth"] = "recorded"
+    """Sequence folders only: map with the recorded poses (odometry) or with gt/poses.json."""
+    force: bool = False
+    """Map every sequence again, finished or not."""
+
+    def run(self) -> int:
+        from contextlib import ExitStack
+
+        from rich.progress import TextColumn
+
+        from assetmap.batch.cluster import ray_session
+        from assetmap.batch.sequences import make_jobs, run_batch
+        from assetmap.config import preset
+        from assetmap.console import console, progress
+
+        cfg = preset(self.preset)
+        if self.no_settle:
+            cfg.settle = None
+        jobs = make_jobs(self.sequences, self.assets, self.out, self.format, self.stride, self.max_frames,
+                         self.poses)
+        where = "a local Ray" if self.ray.address is None else f"Ray at {self.ray.address}"
+        with ExitStack() as stack:
+            with console.status(f"starting {where}"):
+                ray = stack.enter_context(ray_session(self.ray))
+            console.print(f"{len(jobs)} sequences on {where} ({ray.cluster_resources().get('CPU', 0):g} CPUs, "
+                          f"{self.ray.cpus_per_task:g} per task)")
+            with progress(TextColumn("frames {task.fields[frames]}  failed {task.fields[failed]}")) as bar:
+                task = bar.add_task("batch", total=len(jobs), frames=0, failed=0)
+
+                def on_progress(p) -> None:
+                    bar.update(task, completed=p.fraction, frames=p.frames_done, failed=p.failed)
+
+                result = run_batch(jobs, cfg, self.ray, force=self.force, on_progress=on_progress)
+        _print_summary(result)
+        return 1 if result.counts["failed"] else 0
+
+
+def _print_summary(result) -> None:
+    from rich.table import Table
+
+    from assetmap.console import console
+
+    table = Table(title=f"batch: {result.counts['mapped']} mapped, {result.counts['skipped']} skipped, "
+                        f"{result.counts['failed']} failed in {result.wall_s:.1f} s")
+    for col, justify in (("sequence", "left"), ("status", "left"), ("frames", "right"), ("objects", "right"),
+                         ("time s", "right"), ("attempts", "right"), ("error", "left")):
+        table.add_column(col, justify=justify)
+    colours = {"mapped": "green", "skipped": "dim", "failed": "bold red"}
+    for o in result.outcomes:
+        table.add_row(o.name, f"[{colours[o.status]}]{o.status}[/]", _fmt(o.frames), _fmt(o.objects),
+                      "" if o.wall_s is None else f"{o.wall_s:.1f}", str(o.attempts), o.error or "")
+    console.print(table)
+    console.print(f"  summary  {result.summary_path}")
+
+
+def _fmt(value) -> str:
+    return "" if value is None else str(value)
+
+
+COMMANDS = {"batch": Batch}
