@@ -78,8 +78,10 @@ def test_interrupted_writer_is_readable(tmp_path):
     # A half-written journal line at the end (the crash) is ignored.
     with open(tmp_path / "seq" / "frames.jsonl", "a") as f:
         f.write('{"index": 3, "rgb": "rgb/0000')
-    src = FolderSource(tmp_path / "seq")
-    assert len(src) == 3
+    with pytest.raises(ValueError, match=r"sequence\.json: the sequence is incomplete.*3 frames.*allow_incomplete"):
+        FolderSource(tmp_path / "seq")
+    src = FolderSource(tmp_path / "seq", allow_incomplete=True)
+    assert len(src) == 3 and not src.complete
     assert [f.index for f in src] == [0, 1, 2]
 
 

@@ -116,7 +116,7 @@ def test_sevenscenes_sequences_invalid_depth_and_poses(tmp_path):
 def test_sevenscenes_wrong_image_size(tmp_path):
     scene = make_7scenes(tmp_path, seqs=1, n=1)
     Image.fromarray(np.zeros((240, 320, 3), np.uint8)).save(scene / "seq-01" / "frame-000000.color.png")
-    with pytest.raises(ValueError, match=r"frame-000000\.depth\.png \(frame 0\): rgb \(240, 320\)"):
+    with pytest.raises(ValueError, match=r"frame-000000\.color\.png: colour image is 320x240, expected 640x480"):
         list(SevenScenesSource(scene))
 
 

@@ -12,8 +12,10 @@ Layout (documented in ``docs/format-sequence.md``)::
       gt/instances/000000.png  optional uint16 instance ids (0 = background)
 
 The writer appends one journal line per frame after the frame's images are on disk,
-so a sequence whose writer was interrupted still reads: the reader takes the frames
-of ``sequence.json`` and, when the sequence is not marked complete, the journal's.
+so the frames of a sequence whose writer was interrupted or failed are all on disk.
+Such a sequence stays marked ``"complete": false``, and the reader refuses it unless
+asked (``allow_incomplete=True``); it then takes the frames of ``sequence.json`` and
+the journal's.
 """
 
 from __future__ import annotations
@@ -21,6 +23,8 @@ from __future__ import annotations
 import io
 import json
 import logging
+import math
+import operator
 import os
 import tempfile
 from collections.abc import Iterator, Sequence
@@ -32,14 +36,22 @@ from PIL import Image
 
 from assetmap.geometry.camera import CameraIntrinsics
 from assetmap.geometry.se3 import check_transform
-from assetmap.io.atomic import read_json, write_json
+from assetmap.io.atomic import read_json, read_text, write_json
+from assetmap.io.open import open_image
+from assetmap.io.schema import (
+    GT_POSES_SCHEMA,
+    SEQUENCE_SCHEMA,
+    FrameEntryModel,
+    GtPosesModel,
+    SequenceModel,
+    validate,
+)
+from assetmap.io.units import DepthUnitCheck, check_depth_units, checked
 from assetmap.types import Frame
 
 log = logging.getLogger(__name__)
 
-SEQUENCE_SCHEMA = "assetmap.sequence/1"
 GT_SCHEMA = "assetmap.gt/1"
-GT_POSES_SCHEMA = "assetmap.gt_poses/1"
 JOURNAL = "frames.jsonl"
 
 __all__ = [
@@ -73,41 +85,57 @@ def _write_png(path: Path, array: np.ndarray, compress_level: int = 1) -> None:
         raise
 
 
-def _open_image(path: Path, what: str) -> Image.Image:
+def _open_image(path: Path, what: str, expected: tuple[int, int] | None) -> Image.Image:
     if not path.is_file():
         raise ValueError(f"{path}: {what} file not found")
     try:
-        img = Image.open(path)
-        img.load()
-    except (OSError, SyntaxError, ValueError) as e:
-        raise ValueError(f"{path}: unreadable {what} PNG ({e})") from None
-    return img
+        return open_image(path, what, expected)
+    except ValueError as e:
+        raise ValueError(str(e).replace(f"cannot decode {what} image", f"unreadable {what} PNG", 1)) from None
 
 
-def read_rgb_png(path: str | Path) -> np.ndarray:
-    """(H, W, 3) uint8 RGB of an 8-bit PNG (grey or RGBA are converted)."""
+def read_rgb_png(path: str | Path, expected: tuple[int, int] | None = None) -> np.ndarray:
+    """(H, W, 3) uint8 RGB of an 8-bit PNG (grey or RGBA are converted).
+
+    Args:
+        expected: refuse a file of any other (width, height), before decoding it.
+    """
     path = Path(path)
-    img = _open_image(path, "rgb")
-    if img.mode != "RGB":
-        img = img.convert("RGB")
-    return np.asarray(img, dtype=np.uint8)
+    img = _open_image(path, "rgb", expected)
+    try:
+        if img.mode in ("I;16", "I;16B", "I;16L", "I", "F"):
+            raise ValueError(f"{path}: rgb PNG is {img.mode} (16/32-bit single channel), expected 8-bit colour")
+        return np.asarray(img if img.mode == "RGB" else img.convert("RGB"), dtype=np.uint8).copy()
+    finally:
+        img.close()
 
 
-def read_uint16_png(path: str | Path, what: str = "depth") -> np.ndarray:
-    """(H, W) uint16 of a 16-bit single-channel PNG."""
+def read_uint16_png(path: str | Path, what: str = "depth", expected: tuple[int, int] | None = None) -> np.ndarray:
+    """(H, W) uint16 of a 16-bit single-channel PNG.
+
+    Args:
+        expected: refuse a file of any other (width, height), before decoding it.
+    """
     path = Path(path)
-    img = _open_image(path, what)
-    arr = np.asarray(img)
+    img = _open_image(path, what, expected)
+    try:
+        mode = img.mode
+        arr = np.asarray(img)
+    finally:
+        img.close()
     if arr.ndim != 2:
         raise ValueError(f"{path}: {what} PNG must be single-channel, got shape {arr.shape}")
-    if arr.dtype == np.uint8:
+    if arr.dtype == np.uint8 or mode in ("L", "P", "1"):
         raise ValueError(f"{path}: {what} PNG must be 16-bit, got 8-bit")
+    if arr.dtype != np.uint16 and (arr.min(initial=0) < 0 or arr.max(initial=0) > 65535):
+        raise ValueError(f"{path}: {what} PNG holds values outside 0-65535 (not 16-bit)")
     return arr.astype(np.uint16, copy=False)
 
 
-def read_depth_png(path: str | Path, depth_scale: float = 1000.0) -> np.ndarray:
+def read_depth_png(path: str | Path, depth_scale: float = 1000.0, expected: tuple[int, int] | None = None) -> np.ndarray:
     """(H, W) float32 depth in metres of a 16-bit PNG (``depth_scale`` units per metre)."""
-    return (read_uint16_png(path, "depth").astype(np.float32) / np.float32(depth_scale)).astype(np.float32)
+    raw = read_uint16_png(path, "depth", expected)
+    return (raw.astype(np.float32) / np.float32(depth_scale)).astype(np.float32)
 
 
 def encode_depth(depth_m: np.ndarray, depth_scale: float = 1000.0) -> np.ndarray:
@@ -125,7 +153,9 @@ class FolderSequenceWriter:
 
     ``write(frame)`` stores the RGB and depth PNGs, then appends the frame to a journal;
     ``close()`` writes ``sequence.json`` atomically (and ``gt/poses.json`` when
-    ground-truth poses were given) and removes the journal. Usable as a context manager.
+    ground-truth poses were given) and removes the journal. Usable as a context manager:
+    leaving the block with an exception (or a ``close()`` that fails) calls ``abort``
+    instead, so a failed conversion stays marked incomplete.
 
     Args:
         out_dir: sequence folder (created; existing frames in it are overwritten).
@@ -175,8 +205,11 @@ class FolderSequenceWriter:
     def __enter__(self) -> FolderSequenceWriter:
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: object) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort(f"{exc_type.__name__}: {exc}" if str(exc) else exc_type.__name__)
 
     def __len__(self) -> int:
         return len(self._frames)
@@ -241,40 +274,85 @@ class FolderSequenceWriter:
         self._journal.flush()
 
     def close(self) -> Path:
-        """Write ``sequence.json`` (and ``gt/poses.json``), remove the journal; returns the folder."""
+        """Write ``sequence.json`` (and ``gt/poses.json``), remove the journal; returns the folder.
+
+        A background write that failed is raised here, after ``abort`` marked the
+        sequence incomplete.
+        """
         if self._closed:
             return self.out_dir
-        if self._pool is not None:
-            try:
-                for f in self._pending:
-                    f.result()
-            finally:
-                self._pending = []
-                self._pool.shutdown(wait=True)
-        self._journal.close()
-        if any(p is not None for p in self._gt_poses):
-            _write_gt_poses(self.out_dir / "gt" / "poses.json", self._frames, self._gt_poses)
-        self._write_header(complete=True)
+        try:
+            if self._pool is not None:
+                try:
+                    for f in self._pending:
+                        f.result()
+                finally:
+                    self._pending = []
+                    self._pool.shutdown(wait=True)
+            self._journal.close()
+            if any(p is not None for p in self._gt_poses):
+                _write_gt_poses(self.out_dir / "gt" / "poses.json", self._frames, self._gt_poses)
+            self._write_header(complete=True)
+        except BaseException as e:
+            self.abort(f"{type(e).__name__}: {e}")
+            raise
         (self.out_dir / JOURNAL).unlink(missing_ok=True)
         self._closed = True
         log.info("wrote %d frames to %s", len(self._frames), self.out_dir)
         return self.out_dir
 
-    def _write_header(self, complete: bool) -> None:
-        write_json(
-            self.out_dir / "sequence.json",
-            {
-                "schema": SEQUENCE_SCHEMA,
-                "name": self.name,
-                "source": self.source,
-                "complete": complete,
-                "intrinsics": self.intrinsics.to_dict(),
-                "depth_scale": self.depth_scale,
-                "metadata": self.metadata,
-                "frames": self._frames,
-            },
-            indent=None,
-        )
+    def abort(self, reason: str = "") -> Path:
+        """Stop after a failure: ``sequence.json`` lists the frames whose images are all on
+        disk, stays ``"complete": false`` and records ``reason`` under ``"error"``.
+
+        Readers refuse such a sequence unless given ``allow_incomplete=True``.
+        """
+        if self._closed:
+            return self.out_dir
+        self._closed = True
+        if self._pool is not None:
+            for f in self._pending:
+                try:
+                    f.result()
+                except Exception as e:  # the failure being recorded, or one after it
+                    log.debug("%s: background write failed: %s", self.out_dir, e)
+            self._pending = []
+            self._pool.shutdown(wait=True)
+        self._journal.close()
+        journal = self.out_dir / JOURNAL
+        stored = []
+        try:
+            for line in read_text(journal, "journal").splitlines():
+                entry = json.loads(line)
+                entry.pop("T_world_cam_gt", None)
+                stored.append(entry)
+        except ValueError:  # a cut line: keep the journal, the reader recovers from it
+            stored = None
+        frames = stored if stored is not None else []
+        gt = [g for f, g in zip(self._frames, self._gt_poses, strict=True) if stored is not None and f["index"] < len(stored)]
+        if any(g is not None for g in gt):
+            _write_gt_poses(self.out_dir / "gt" / "poses.json", frames, gt)
+        self._write_header(complete=False, frames=frames, error=reason or "the writer was aborted")
+        if stored is not None:
+            journal.unlink(missing_ok=True)
+        log.warning("%s: writing stopped after %d frames (%s); the sequence is marked incomplete",
+                    self.out_dir, len(frames), reason or "aborted")
+        return self.out_dir
+
+    def _write_header(self, complete: bool, frames: list[dict[str, Any]] | None = None, error: str | None = None) -> None:
+        header = {
+            "schema": SEQUENCE_SCHEMA,
+            "name": self.name,
+            "source": self.source,
+            "complete": complete,
+            "intrinsics": self.intrinsics.to_dict(),
+            "depth_scale": self.depth_scale,
+            "metadata": self.metadata,
+            "frames": self._frames if frames is None else frames,
+        }
+        if error is not None:
+            header["error"] = error
+        write_json(self.out_dir / "sequence.json", header, indent=None)
 
 
 def _write_gt_poses(path: Path, frames: Sequence[dict], poses: Sequence[Any]) -> None:
@@ -320,15 +398,23 @@ def load_gt_objects(path: str | Path) -> list[dict[str, Any]]:
 
 
 def load_gt_poses(seq_dir: str | Path) -> np.ndarray:
-    """(N, 4, 4) ground-truth ``T_world_cam`` of a sequence folder, in frame order."""
+    """(N, 4, 4) ground-truth ``T_world_cam`` of a sequence folder, in frame order.
+
+    Raises:
+        ValueError: naming the file and entry: wrong schema, a malformed or non-rigid
+            pose, indices that are not 0, 1, 2, ...
+    """
     path = Path(seq_dir) / "gt" / "poses.json"
     data = read_json(path, "ground-truth poses file")
     if not isinstance(data, dict) or data.get("schema") != GT_POSES_SCHEMA:
         raise ValueError(f"{path}: expected schema {GT_POSES_SCHEMA!r}")
-    try:
-        return np.array([check_transform(f["T_world_cam"], f"{path}: frame {f['index']}") for f in data["frames"]])
-    except (KeyError, TypeError) as e:
-        raise ValueError(f"{path}: malformed frame entry ({e})") from None
+    model = validate(GtPosesModel, data, path)
+    for k, f in enumerate(model.frames):
+        if f.index != k:
+            raise ValueError(f"{path}: frames[{k}] has index {f.index}; expected {k} (one pose per frame, in order)")
+    if not model.frames:
+        return np.zeros((0, 4, 4))
+    return np.array([check_transform(f.T_world_cam, f"{path}: frames[{k}].T_world_cam") for k, f in enumerate(model.frames)])
 
 
 # --------------------------------------------------------------------------- reader
@@ -337,6 +423,10 @@ def load_gt_poses(seq_dir: str | Path) -> np.ndarray:
 class FolderSource:
     """Read a sequence folder lazily (one frame in memory at a time); a ``FrameSource``.
 
+    ``sequence.json`` (and the journal of an interrupted writer) is checked against the
+    schema of ``assetmap.io.schema`` when the source is opened; frames must come in
+    increasing index and stamp order, each image file listed once.
+
     Args:
         path: the sequence folder (or its ``sequence.json``).
         stride: take every ``stride``-th frame.
@@ -344,69 +434,125 @@ class FolderSource:
         poses: ``"recorded"`` (the poses in sequence.json: odometry, for synthetic
             sequences with drift) or ``"ground_truth"`` (``gt/poses.json``: a perfectly
             localised robot, the seed paper's assumption).
+        allow_incomplete: read a sequence whose writer was interrupted or failed
+            (``"complete": false``: the frames fully written before it stopped) instead
+            of refusing it.
+        check_units: check the depth scale against the camera motion (and the floor,
+            when its height is known) over the first frames (``assetmap.io.units``);
+            the per-frame median check always runs.
+
+    Attributes:
+        complete: whether the writer finished; False only with ``allow_incomplete``.
+        floor_z: floor height of the world, metres, when known (``metadata.floor_z``,
+            or 0 for synthetic sequences); None otherwise.
     """
 
     def __init__(self, path: str | Path, stride: int = 1, max_frames: int | None = None,
-                 poses: str = "recorded") -> None:
+                 poses: str = "recorded", allow_incomplete: bool = False, check_units: bool = True) -> None:
         path = Path(path)
         if path.name == "sequence.json":
             path = path.parent
         if not path.is_dir():
             raise ValueError(f"{path}: sequence folder not found")
-        if int(stride) < 1:
-            raise ValueError(f"{path}: stride must be >= 1, got {stride}")
-        if max_frames is not None and int(max_frames) < 0:
-            raise ValueError(f"{path}: max_frames must be >= 0, got {max_frames}")
+        stride = _integer(stride, 1, f"{path}: stride")
+        max_frames = None if max_frames is None else _integer(max_frames, 0, f"{path}: max_frames")
+        if poses not in ("recorded", "ground_truth"):
+            raise ValueError(f"{path}: poses must be 'recorded' or 'ground_truth', got {poses!r}")
         self.path = path
+        self.check_units = bool(check_units)
         meta_path = path / "sequence.json"
         meta = read_json(meta_path, "sequence file")
         if not isinstance(meta, dict) or meta.get("schema") != SEQUENCE_SCHEMA:
             got = meta.get("schema") if isinstance(meta, dict) else type(meta).__name__
             raise ValueError(f"{meta_path}: expected schema {SEQUENCE_SCHEMA!r}, got {got!r}")
-        try:
-            self._intrinsics = CameraIntrinsics.from_dict(meta["intrinsics"])
-        except (KeyError, TypeError) as e:
-            raise ValueError(f"{meta_path}: missing or malformed 'intrinsics' ({e})") from None
-        except ValueError as e:
-            raise ValueError(f"{meta_path}: {e}") from None
-        self.depth_scale = float(meta.get("depth_scale", 1000.0))
-        if not self.depth_scale > 0:
-            raise ValueError(f"{meta_path}: depth_scale must be positive, got {self.depth_scale}")
-        self.name = str(meta.get("name", path.name))
-        self.source = str(meta.get("source", ""))
-        self.metadata = dict(meta.get("metadata", {}))
-        self.complete = bool(meta.get("complete", True))
-        frames = meta.get("frames")
-        if not isinstance(frames, list):
-            raise ValueError(f"{meta_path}: 'frames' must be a list")
+        if "intrinsics" not in meta:
+            raise ValueError(f"{meta_path}: missing 'intrinsics'")
+        header = validate(SequenceModel, meta, meta_path)
+        K = header.intrinsics
+        self._intrinsics = CameraIntrinsics(K.width, K.height, K.fx, K.fy, K.cx, K.cy)
+        self.depth_scale = float(header.depth_scale)
+        self.name = header.name or path.name
+        self.source = header.source
+        self.metadata = dict(header.metadata)
+        self.complete = header.complete
+        frames = list(header.frames)
         if not self.complete:
             frames = self._recover(frames)
-        for k, f in enumerate(frames):
-            if not isinstance(f, dict) or not {"rgb", "depth", "T_world_cam"} <= f.keys():
-                raise ValueError(f"{meta_path}: frame entry {k} needs 'rgb', 'depth' and 'T_world_cam'")
-        if poses not in ("recorded", "ground_truth"):
-            raise ValueError(f"{path}: poses must be 'recorded' or 'ground_truth', got {poses!r}")
+            if not allow_incomplete:
+                why = f" ({header.error})" if header.error else " (interrupted?)"
+                raise ValueError(
+                    f"{meta_path}: the sequence is incomplete: its writer did not finish{why}; "
+                    f"{len(frames)} frames were fully written. Pass allow_incomplete=True "
+                    "(assetmap run --allow-incomplete) to read them, or write the sequence again"
+                )
+        self._check_order(frames, meta_path)
+        self.floor_z = self._floor_z()
         self._gt_poses = load_gt_poses(path) if poses == "ground_truth" else None
-        self._all_frames = frames
-        selected = frames[:: int(stride)]
+        indexed = [(self._index(k, f), f) for k, f in enumerate(frames)]
+        selected = indexed[::stride]
         if max_frames is not None:
-            selected = selected[: int(max_frames)]
-        self._frames = selected
+            selected = selected[:max_frames]
+        self._frames: list[tuple[int, FrameEntryModel]] = selected
+        if self._gt_poses is not None:
+            last = indexed[-1][0] if indexed else -1
+            if last >= len(self._gt_poses):
+                raise ValueError(f"{path / 'gt' / 'poses.json'}: {len(self._gt_poses)} poses, but sequence.json has frames up to index {last}")
 
-    def _recover(self, frames: list) -> list:
-        """Frames of an interrupted writer: the journal's complete lines."""
+    @staticmethod
+    def _index(k: int, f: FrameEntryModel) -> int:
+        return k if f.index is None else f.index
+
+    def _check_order(self, frames: list[FrameEntryModel], meta_path: Path) -> None:
+        """Indices and stamps strictly increasing, each image listed once (else refuse)."""
+        seen: dict[str, int] = {}
+        prev_index, prev_stamp = -1, -math.inf
+        for k, f in enumerate(frames):
+            index = self._index(k, f)
+            stamp = float(index) if f.stamp is None else f.stamp
+            if index <= prev_index:
+                raise ValueError(f"{meta_path}: frames[{k}] has index {index}, not after the previous frame's {prev_index} "
+                                 "(frames must be listed once each, in order)")
+            if stamp <= prev_stamp:
+                raise ValueError(f"{meta_path}: frames[{k}] (index {index}) has stamp {stamp:.6f} s, not after the "
+                                 f"previous frame's {prev_stamp:.6f} s")
+            for rel in (f.rgb, f.depth) + ((f.instances,) if f.instances else ()):
+                key = os.path.normpath(rel)
+                if key in seen:
+                    raise ValueError(f"{meta_path}: frames[{k}] (index {index}) uses {rel!r}, already used by "
+                                     f"the frame of index {seen[key]}")
+                seen[key] = index
+            prev_index, prev_stamp = index, stamp
+
+    def _floor_z(self) -> float | None:
+        floor = self.metadata.get("floor_z")
+        if isinstance(floor, (int, float)) and not isinstance(floor, bool) and math.isfinite(floor):
+            return float(floor)
+        return 0.0 if self.source == "synthetic" else None
+
+    def _recover(self, frames: list[FrameEntryModel]) -> list[FrameEntryModel]:
+        """Frames of an interrupted writer: those listed and the journal's complete lines."""
         journal = self.path / JOURNAL
         if not journal.is_file():
             return frames
         recovered = list(frames)
-        known = {f.get("index") for f in frames if isinstance(f, dict)}
-        for line in journal.read_text(encoding="utf-8").splitlines():
+        known = {self._index(k, f) for k, f in enumerate(frames)}
+        lines = read_text(journal, "frame journal").splitlines()
+        for lineno, line in enumerate(lines, 1):
+            if not line.strip():
+                continue
             try:
-                entry = json.loads(line)
-            except json.JSONDecodeError:
-                break  # a line cut by the interruption
-            if entry.get("index") not in known:
-                recovered.append(entry)
+                entry = json.loads(line, parse_constant=_no_constant)
+            except (json.JSONDecodeError, ValueError):
+                if lineno == len(lines):
+                    break  # the line the interruption cut
+                raise ValueError(f"{journal}:{lineno}: not a JSON line (only the last line may be cut short)") from None
+            if not isinstance(entry, dict):
+                raise ValueError(f"{journal}:{lineno}: expected a JSON object, got {type(entry).__name__}")
+            model = validate(FrameEntryModel, entry, journal, line=lineno)
+            index = model.index if model.index is not None else len(recovered)
+            if index not in known:
+                recovered.append(model)
+                known.add(index)
         log.warning("%s: sequence was not closed; recovered %d frames from the journal", self.path, len(recovered))
         return recovered
 
@@ -418,56 +564,73 @@ class FolderSource:
         return len(self._frames)
 
     def __iter__(self) -> Iterator[Frame]:
-        for k in range(len(self._frames)):
-            yield self[k]
+        units = DepthUnitCheck(
+            str(self.path), self.depth_scale, "per_metre",
+            f"depth_scale in {self.path / 'sequence.json'} (now {self.depth_scale:g} units per metre)",
+            floor_z=self.floor_z,
+        ) if self.check_units else None
+        return checked((self[k] for k in range(len(self._frames))), units)
 
     def __getitem__(self, k: int) -> Frame:
         """The ``k``-th selected frame, read from disk."""
-        entry = self._frames[k]
-        index = int(entry.get("index", k))
+        index, entry = self._frames[k]
         where = f"{self.path}: frame {index}"
-        rgb_path = self.path / entry["rgb"]
-        depth_path = self.path / entry["depth"]
+        rgb_path = self.path / entry.rgb
+        depth_path = self.path / entry.depth
+        size = (self._intrinsics.width, self._intrinsics.height)
         try:
-            rgb = read_rgb_png(rgb_path)
-            depth = read_depth_png(depth_path, self.depth_scale)
+            rgb = read_rgb_png(rgb_path, expected=size)
+            depth = read_depth_png(depth_path, self.depth_scale, expected=size)
         except ValueError as e:
             raise ValueError(f"{where}: {e}") from None
-        if rgb.shape[:2] != self._intrinsics.shape:
-            raise ValueError(f"{where}: {rgb_path.name} is {rgb.shape[1]}x{rgb.shape[0]}, intrinsics say {self._intrinsics.width}x{self._intrinsics.height}")
-        if depth.shape != self._intrinsics.shape:
-            raise ValueError(f"{where}: {depth_path.name} is {depth.shape[1]}x{depth.shape[0]}, intrinsics say {self._intrinsics.width}x{self._intrinsics.height}")
-        try:
-            T = np.asarray(entry["T_world_cam"], dtype=np.float64)
-        except (TypeError, ValueError):
-            raise ValueError(f"{where}: T_world_cam is not a 4x4 matrix of numbers") from None
+        check_depth_units(depth, f"{where}: {depth_path.name}",
+                          fix=f"depth_scale in sequence.json (now {self.depth_scale:g} units per metre)")
+        T = np.asarray(entry.T_world_cam, dtype=np.float64)
         if self._gt_poses is not None:
-            if index >= len(self._gt_poses):
-                raise ValueError(f"{where}: gt/poses.json has no pose for frame {index}")
             T = self._gt_poses[index]
-        return Frame(
-            index=index,
-            stamp=float(entry.get("stamp", index)),
-            rgb=rgb,
-            depth_m=depth,
-            intrinsics=self._intrinsics,
-            T_world_cam=T,
-            source=str(rgb_path),
-        )
+        try:
+            return Frame(
+                index=index,
+                stamp=float(index if entry.stamp is None else entry.stamp),
+                rgb=rgb,
+                depth_m=depth,
+                intrinsics=self._intrinsics,
+                T_world_cam=T,
+                source=str(rgb_path),
+            )
+        except ValueError as e:
+            raise ValueError(f"{self.path / 'sequence.json'}: {e}") from None
 
     def instance_mask(self, k: int) -> np.ndarray | None:
         """(H, W) uint16 ground-truth instance ids of the ``k``-th selected frame, or None."""
-        rel = self._frames[k].get("instances")
+        rel = self._frames[k][1].instances
         if rel is None:
             return None
-        return read_uint16_png(self.path / rel, "instance mask")
+        size = (self._intrinsics.width, self._intrinsics.height)
+        return read_uint16_png(self.path / rel, "instance mask", expected=size)
 
     def gt_poses(self) -> np.ndarray | None:
         """(N, 4, 4) ground-truth poses of the selected frames, or None when not stored."""
         if not (self.path / "gt" / "poses.json").is_file():
             return None
         poses = load_gt_poses(self.path)
-        idx = [int(f.get("index", k)) for k, f in enumerate(self._frames)]
+        idx = [index for index, _ in self._frames]
         if max(idx, default=-1) >= len(poses):
             raise ValueError(f"{self.path}: gt/poses.json has {len(poses)} poses, frames go to {max(idx)}")
         return poses[idx]
+
+
+def _integer(value: Any, minimum: int, name: str) -> int:
+    try:
+        if isinstance(value, bool):
+            raise TypeError
+        v = operator.index(value)
+    except TypeError:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}") from None
+    if v < minimum:
+        raise ValueError(f"{name} must be >= {minimum}, got {v}")
+    return v
+
+
+def _no_constant(name: str) -> Any:
+    raise ValueError(f"{name} is not a JSON number")

@@ -4,8 +4,9 @@
 format, TUM RGB-D, ScanNet exported frames, 7-Scenes, a ROS 2 bag or a RealSense ROS 1
 ``.bag``. Conventions of each format are in ``docs/datasets.md``.
 
-The helpers below (frame selection, image decoding, depth-unit sanity check, nearest
-timestamp association) are used by every reader so that they behave alike.
+The helpers below (frame selection, image decoding, nearest timestamp association) are
+used by every reader so that they behave alike; the depth-unit checks are in
+``assetmap.io.units``.
 """
 
 from __future__ import annotations
@@ -17,16 +18,28 @@ from typing import Any
 
 import numpy as np
 
+from assetmap.io.schema import MAX_IMAGE_SIDE
 from assetmap.io.source import FrameSource
+from assetmap.io.units import DEPTH_MEDIAN_MAX_M, DEPTH_MEDIAN_MIN_M, check_depth_units
 
 log = logging.getLogger(__name__)
 
 FORMATS = ("auto", "folder", "tum", "scannet", "7scenes", "rosbag", "realsense")
 
-# Median valid depth outside this range (metres) means the depth scale is wrong: indoor
-# RGB-D sensors see 0.2-10 m, so 20 "m" is millimetres (or 1/5000 m) read as metres.
-DEPTH_MEDIAN_MAX_M = 20.0
-DEPTH_MEDIAN_MIN_M = 0.02
+__all__ = [
+    "DEPTH_MEDIAN_MAX_M",
+    "DEPTH_MEDIAN_MIN_M",
+    "FORMATS",
+    "associate_stamps",
+    "check_depth_units",
+    "detect_format",
+    "interpolate_pose",
+    "open_image",
+    "open_source",
+    "read_depth_png",
+    "read_rgb",
+    "select_indices",
+]
 
 
 def open_source(
@@ -34,6 +47,7 @@ def open_source(
     format: str = "auto",
     stride: int = 1,
     max_frames: int | None = None,
+    allow_incomplete: bool = False,
     **opts: Any,
 ) -> FrameSource:
     """Open a recording as a ``FrameSource``.
@@ -44,8 +58,11 @@ def open_source(
         format: one of ``FORMATS``; ``auto`` detects it from the files.
         stride: keep every ``stride``-th frame.
         max_frames: stop after this many frames (after the stride); None = all.
+        allow_incomplete: read a sequence folder whose writer was interrupted or failed
+            (``"complete": false``) instead of refusing it; other formats ignore it.
         **opts: reader options (e.g. ``intrinsics`` for TUM, ``rgb_topic`` or
-            ``world_frame`` for bags); see each reader's signature.
+            ``world_frame`` for bags, ``poses`` for folders, ``check_units=False`` to
+            skip the sequence-level depth-unit check); see each reader's signature.
 
     Raises:
         ValueError: unknown format, undetectable format, or a reader's own error.
@@ -61,8 +78,8 @@ def open_source(
     if format == "folder":
         from assetmap.io.folder import FolderSource
 
-        _no_opts(opts, "folder")
-        return FolderSource(path, stride=stride, max_frames=max_frames)
+        _only_opts(opts, "folder", ("poses", "check_units"))
+        return FolderSource(path, stride=stride, max_frames=max_frames, allow_incomplete=allow_incomplete, **opts)
     if format == "tum":
         from assetmap.io.tum import TumSource
 
@@ -114,9 +131,10 @@ def detect_format(path: str | Path) -> str:
     )
 
 
-def _no_opts(opts: dict[str, Any], fmt: str) -> None:
-    if opts:
-        raise ValueError(f"format {fmt} takes no options, got {', '.join(sorted(opts))}")
+def _only_opts(opts: dict[str, Any], fmt: str, allowed: tuple[str, ...]) -> None:
+    unknown = sorted(set(opts) - set(allowed))
+    if unknown:
+        raise ValueError(f"format {fmt} takes only {', '.join(allowed)} as options, got {', '.join(unknown)}")
 
 
 # --- helpers shared by the readers -------------------------------------------------
@@ -132,86 +150,109 @@ def select_indices(n: int, stride: int = 1, max_frames: int | None = None) -> li
     return idx if max_frames is None else idx[: int(max_frames)]
 
 
-def read_rgb(path: Path, size: tuple[int, int] | None = None) -> np.ndarray:
+def open_image(path: Path, what: str, expected: tuple[int, int] | None = None) -> Any:
+    """Decode an image file; ``ValueError`` naming the file for anything wrong with it.
+
+    The header is checked before the pixels are decoded: a side over ``MAX_IMAGE_SIDE``
+    or, when ``expected`` = (width, height) is given, any other size is refused
+    without allocating it.
+
+    Returns:
+        The loaded ``PIL.Image.Image``.
+    """
+    from PIL import Image
+
+    path = Path(path)
+    try:
+        img = Image.open(path)
+    except FileNotFoundError:
+        raise ValueError(f"{path}: {what} image not found") from None
+    except IsADirectoryError:
+        raise ValueError(f"{path}: {what} image is a folder") from None
+    except (OSError, SyntaxError, ValueError, EOFError, Image.DecompressionBombError) as e:
+        raise ValueError(f"{path}: cannot decode {what} image ({type(e).__name__}: {e})") from None
+    try:
+        w, h = img.size
+        if max(w, h) > MAX_IMAGE_SIDE or min(w, h) < 1:
+            raise ValueError(f"{path}: {what} image header says {w}x{h} pixels (corrupt?)")
+        if expected is not None and (w, h) != tuple(expected):
+            raise ValueError(f"{path}: {what} image is {w}x{h}, expected {expected[0]}x{expected[1]}")
+        img.load()
+    except ValueError as e:
+        img.close()
+        if str(e).startswith(str(path)):
+            raise
+        raise ValueError(f"{path}: cannot decode {what} image (ValueError: {e})") from None
+    except (OSError, SyntaxError, EOFError, IndexError, TypeError, Image.DecompressionBombError) as e:
+        img.close()
+        raise ValueError(f"{path}: cannot decode {what} image ({type(e).__name__}: {e})") from None
+    return img
+
+
+def read_rgb(path: Path, size: tuple[int, int] | None = None, expected: tuple[int, int] | None = None) -> np.ndarray:
     """Read a colour image as (H, W, 3) uint8 RGB, resized to ``size`` = (W, H) if given.
 
+    Args:
+        path: the image file (PNG, JPEG).
+        size: resize to this (width, height) after decoding.
+        expected: refuse a file of any other (width, height), before decoding it.
+
     Raises:
-        ValueError: naming the file when it is missing or cannot be decoded.
+        ValueError: naming the file when it is missing, corrupt or of the wrong size.
     """
-    from PIL import Image, UnidentifiedImageError
+    from PIL import Image
 
+    img = open_image(path, "colour", expected)
     try:
-        with Image.open(path) as img:
-            img = img.convert("RGB")
-            if size is not None and img.size != tuple(size):
-                img = img.resize(tuple(size), Image.Resampling.BILINEAR)
-            return np.asarray(img, dtype=np.uint8).copy()
-    except FileNotFoundError:
-        raise ValueError(f"{path}: colour image not found") from None
-    except (UnidentifiedImageError, OSError, SyntaxError) as e:
+        if img.mode in ("I;16", "I;16B", "I;16L", "I", "F"):
+            raise ValueError(f"{path}: colour image is {img.mode} (single-channel 16/32-bit), expected 8-bit colour")
+        rgb = img.convert("RGB")
+        if size is not None and rgb.size != tuple(size):
+            rgb = rgb.resize(tuple(size), Image.Resampling.BILINEAR)
+        return np.asarray(rgb, dtype=np.uint8).copy()
+    except (OSError, ValueError) as e:
+        if str(e).startswith(str(path)):
+            raise
         raise ValueError(f"{path}: cannot decode colour image ({e})") from None
+    finally:
+        img.close()
 
 
-def read_depth_png(path: Path, scale_m: float, invalid: int | None = None) -> np.ndarray:
+def read_depth_png(
+    path: Path, scale_m: float, invalid: int | None = None, expected: tuple[int, int] | None = None
+) -> np.ndarray:
     """Read a 16-bit depth PNG as (H, W) float32 metres = value * ``scale_m``; 0 = invalid.
 
     Args:
         path: the PNG file.
         scale_m: metres per unit (TUM 1/5000, ScanNet and 7-Scenes 1/1000).
         invalid: a raw value that also means "no depth" (7-Scenes uses 65535).
+        expected: refuse a file of any other (width, height), before decoding it.
 
     Raises:
-        ValueError: naming the file when it is missing, undecodable or not single-channel.
+        ValueError: naming the file when it is missing, undecodable, not single-channel
+            16-bit or of the wrong size.
     """
-    from PIL import Image, UnidentifiedImageError
-
+    img = open_image(path, "depth", expected)
     try:
-        with Image.open(path) as img:
-            raw = np.asarray(img)
-    except FileNotFoundError:
-        raise ValueError(f"{path}: depth image not found") from None
-    except (UnidentifiedImageError, OSError, SyntaxError) as e:
-        raise ValueError(f"{path}: cannot decode depth image ({e})") from None
+        if img.mode not in ("I;16", "I;16B", "I;16L", "I"):
+            if img.mode in ("L", "P", "1"):
+                raise ValueError(f"{path}: depth image is 8-bit ({img.mode}); expected 16-bit depth units")
+            raise ValueError(f"{path}: depth image must be single-channel 16-bit, got mode {img.mode}")
+        raw = np.asarray(img)
+    finally:
+        img.close()
     if raw.ndim != 2:
         raise ValueError(f"{path}: depth image must be single-channel, got shape {raw.shape}")
-    if raw.dtype == np.uint8:
-        raise ValueError(f"{path}: depth image is 8-bit; expected 16-bit depth units")
     raw = raw.astype(np.int64, copy=False)
+    if raw.max(initial=0) > 65535 or raw.min(initial=0) < 0:
+        raise ValueError(f"{path}: depth image holds values outside 0-65535 (not 16-bit depth)")
     depth = raw.astype(np.float32) * np.float32(scale_m)
     bad = raw <= 0
     if invalid is not None:
         bad |= raw == invalid
     depth[bad] = 0.0
     return depth
-
-
-def check_depth_units(depth_m: np.ndarray, where: str, fix: str = "the depth scale") -> None:
-    """Refuse depth whose median valid value cannot be metres of an indoor scene.
-
-    Args:
-        depth_m: (H, W) depth, supposedly metres, 0 = invalid.
-        where: file / frame named in the error.
-        fix: the option that sets the scale, named in the error.
-
-    Raises:
-        ValueError: median > ``DEPTH_MEDIAN_MAX_M`` (millimetres read as metres) or
-            < ``DEPTH_MEDIAN_MIN_M`` (metres divided twice).
-    """
-    d = depth_m[::4, ::4]
-    valid = d[np.isfinite(d) & (d > 0)]
-    if valid.size < 16:
-        return
-    med = float(np.median(valid))
-    if med > DEPTH_MEDIAN_MAX_M:
-        raise ValueError(
-            f"{where}: median depth {med:.1f} m looks like millimetres (or raw sensor units) read as "
-            f"metres; fix {fix} (e.g. 0.001 m per unit for millimetre depth)"
-        )
-    if med < DEPTH_MEDIAN_MIN_M:
-        raise ValueError(
-            f"{where}: median depth {med:.4f} m is too small for an RGB-D sensor (metres scaled "
-            f"twice?); fix {fix} (e.g. 1.0 for depth already in metres)"
-        )
 
 
 def associate_stamps(

@@ -23,9 +23,10 @@ whole.
 from __future__ import annotations
 
 import logging
-import sqlite3
+import math
 import struct
 from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,7 +35,9 @@ import numpy as np
 
 from assetmap.geometry.camera import CameraIntrinsics
 from assetmap.geometry.se3 import invert
-from assetmap.io.open import associate_stamps, check_depth_units, interpolate_pose, select_indices
+from assetmap.io.open import associate_stamps, interpolate_pose, select_indices
+from assetmap.io.schema import MAX_IMAGE_SIDE
+from assetmap.io.units import DepthUnitCheck, check_depth_units, checked
 from assetmap.types import Frame
 
 log = logging.getLogger(__name__)
@@ -51,18 +54,32 @@ IMAGE_TYPES = (IMAGE, COMPRESSED)
 COLOR_ENCODINGS = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "mono8": 1}
 
 
-def _read_errors() -> tuple[type[BaseException], ...]:
-    from rosbags.highlevel import AnyReaderError
-    from rosbags.rosbag1 import ReaderError as Reader1Error
-    from rosbags.rosbag2 import ReaderError as Reader2Error
-    from rosbags.serde import SerdeError
+@contextmanager
+def _bag_errors(path: Path, doing: str = "the bag is truncated or corrupt") -> Iterator[None]:
+    """Turn whatever ``rosbags`` raises on a damaged file into a ``ValueError`` naming the bag.
 
-    return (AnyReaderError, Reader1Error, Reader2Error, SerdeError, sqlite3.Error, struct.error, EOFError, OSError)
+    ``rosbags`` parses untrusted bytes (YAML, sqlite, mcap records, CDR / ROS 1 messages)
+    and raises many types on damage (its own errors, ``UnicodeDecodeError``,
+    ``struct.error``, ``KeyError``, ``IndexError``, sqlite errors ...). Our own errors,
+    which already name the bag, pass through unchanged.
+    """
+    try:
+        yield
+    except ValueError as e:
+        if str(e).startswith(str(path)):
+            raise
+        if type(e) is ValueError:  # ours or numpy's, about the content: name the bag
+            raise ValueError(f"{path}: {e}") from None
+        raise ValueError(f"{path}: {doing} ({type(e).__name__}: {e})") from None
+    except Exception as e:  # a parser of untrusted bytes: any failure means a damaged bag
+        raise ValueError(f"{path}: {doing} ({type(e).__name__}: {e})") from None
 
 
 def _bag_path(path: Path) -> Path:
-    """rosbags wants a ROS 2 bag's folder and a ROS 1 bag's file."""
-    if path.is_file() and (path.suffix in (".db3", ".mcap") or path.name == "metadata.yaml"):
+    """What rosbags opens: a ROS 2 bag's folder (or a standalone .db3 / .mcap file), a ROS 1 bag's file."""
+    if path.is_file() and path.name == "metadata.yaml":
+        return path.parent
+    if path.is_file() and path.suffix in (".db3", ".mcap") and (path.parent / "metadata.yaml").is_file():
         return path.parent
     return path
 
@@ -71,12 +88,24 @@ def _open_reader(path: Path) -> Any:
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
 
-    try:
+    if path.is_file() and path.suffix not in (".bag", ".db3", ".mcap"):
+        raise ValueError(f"{path}: not a bag file (expected .bag, .db3 or .mcap, or a ROS 2 bag folder)")
+    with _bag_errors(path, "cannot read the bag (truncated or not a bag?)"):
         reader = AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
-        reader.open()
-    except _read_errors() as e:
-        raise ValueError(f"{path}: cannot read the bag (truncated or not a bag?): {e}") from None
+        try:
+            reader.open()
+        except BaseException:
+            _close(reader)
+            raise
     return reader
+
+
+def _close(reader: Any) -> None:
+    """Close a reader that may be half open (a damaged bag)."""
+    try:
+        reader.close()
+    except Exception as e:  # closing a damaged or half-open bag: nothing more to do
+        log.debug("closing the bag reader: %s", e)
 
 
 def is_realsense_bag(path: str | Path) -> bool:
@@ -85,7 +114,7 @@ def is_realsense_bag(path: str | Path) -> bool:
     try:
         return any(c.topic.startswith("/device_0/") for c in reader.connections)
     finally:
-        reader.close()
+        _close(reader)
 
 
 def _strip(frame_id: str) -> str:
@@ -114,13 +143,18 @@ def _stamp_of(header: Any) -> float:
     return float(st.sec + st.nanosec * 1e-9) if hasattr(st, "sec") else float(st.secs + st.nsecs * 1e-9)
 
 
-def _transform_matrix(translation: Any, rotation: Any) -> tuple[np.ndarray, np.ndarray]:
+#: A quaternion whose norm is off 1 by more than this is normalised with a warning (and counted).
+QUAT_NORM_TOLERANCE = 1e-3
+
+
+def _transform_matrix(translation: Any, rotation: Any) -> tuple[np.ndarray, np.ndarray, bool]:
+    """(translation, unit quaternion x y z w, whether the quaternion was off unit norm)."""
     t = np.array([translation.x, translation.y, translation.z], dtype=np.float64)
     q = np.array([rotation.x, rotation.y, rotation.z, rotation.w], dtype=np.float64)
     nq = np.linalg.norm(q)
     if not np.all(np.isfinite(t)) or not np.isfinite(nq) or nq < 1e-9:
         raise ValueError("non-finite transform")
-    return t, q / nq
+    return t, q / nq, abs(nq - 1.0) > QUAT_NORM_TOLERANCE
 
 
 def _to_matrix(t: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -168,13 +202,20 @@ class TfBuffer:
     def __init__(self) -> None:
         self.static: dict[str, tuple[str, np.ndarray]] = {}
         self.dynamic: dict[str, _Track] = {}
+        self.n_invalid = 0
+        self.n_nonunit_quaternions = 0
 
     def add(self, msg: Any, static: bool) -> None:
         for tr in msg.transforms:
             parent, child = _strip(tr.header.frame_id), _strip(tr.child_frame_id)
             try:
-                t, q = _transform_matrix(tr.transform.translation, tr.transform.rotation)
+                t, q, off_unit = _transform_matrix(tr.transform.translation, tr.transform.rotation)
             except ValueError:
+                self.n_invalid += 1
+                continue
+            self.n_nonunit_quaternions += off_unit
+            if not parent or not child or parent == child:
+                self.n_invalid += 1
                 continue
             if static:
                 self.static[child] = (parent, _to_matrix(t, q))
@@ -256,15 +297,25 @@ def _image_array(msg: Any, dtype: np.dtype, channels: int, where: str) -> np.nda
 def _decode_png_or_jpeg(data: bytes, where: str) -> np.ndarray:
     import io
 
-    from PIL import Image, UnidentifiedImageError
+    from PIL import Image
 
     try:
         with Image.open(io.BytesIO(data)) as img:
-            if img.mode in ("I;16", "I;16B", "I"):
-                return np.asarray(img).copy()
+            w, h = img.size
+            if max(w, h) > MAX_IMAGE_SIDE or min(w, h) < 1:
+                raise ValueError(f"{where}: compressed image header says {w}x{h} pixels (corrupt?)")
+            if img.mode in ("I;16", "I;16B", "I;16L", "I"):
+                raw = np.asarray(img).copy()
+                if raw.max(initial=0) > 65535 or raw.min(initial=0) < 0:
+                    raise ValueError(f"{where}: compressed depth holds values outside 0-65535")
+                return raw
             return np.asarray(img.convert("RGB"), dtype=np.uint8).copy()
-    except (UnidentifiedImageError, OSError, SyntaxError) as e:
-        raise ValueError(f"{where}: cannot decode compressed image ({e})") from None
+    except ValueError as e:
+        if str(e).startswith(where):
+            raise
+        raise ValueError(f"{where}: cannot decode compressed image (ValueError: {e})") from None
+    except (OSError, SyntaxError, EOFError, IndexError, TypeError, Image.DecompressionBombError) as e:
+        raise ValueError(f"{where}: cannot decode compressed image ({type(e).__name__}: {e})") from None
 
 
 def decode_color(msg: Any, msgtype: str, where: str) -> np.ndarray:
@@ -364,6 +415,10 @@ def register_depth(
 def _intrinsics_of(msg: Any, where: str) -> CameraIntrinsics:
     k = np.asarray(msg.k if hasattr(msg, "k") else msg.K, dtype=np.float64)  # ROS 2 k, ROS 1 K
     try:
+        if k.shape != (9,):
+            raise ValueError(f"K has {k.size} values, expected 9")
+        if not (0 < int(msg.width) <= MAX_IMAGE_SIDE and 0 < int(msg.height) <= MAX_IMAGE_SIDE):
+            raise ValueError(f"image size {msg.width}x{msg.height} is out of range")
         return CameraIntrinsics(int(msg.width), int(msg.height), k[0], k[4], k[2], k[5])
     except ValueError as e:
         raise ValueError(f"{where}: unusable CameraInfo (uncalibrated camera?): {e}; pass intrinsics") from None
@@ -415,6 +470,15 @@ class RosbagSource:
             option when recorded, else 0.001.
         intrinsics: override the colour intrinsics (needed when no CameraInfo is recorded).
         layout: ``auto``, ``ros`` or ``realsense`` (``/device_0/sensor_*/...`` topics).
+        check_units: check the depth scale against the camera motion over the first
+            frames (``assetmap.io.units``); the per-frame median check always runs.
+
+    Attributes:
+        n_unpaired, n_without_pose: colour images skipped for want of depth / a pose.
+        n_out_of_order: colour messages skipped because their stamp did not follow the
+            previous one (duplicated or out-of-order messages).
+        n_nonunit_quaternions: TF / pose quaternions whose norm was off 1 by more than
+            ``QUAT_NORM_TOLERANCE`` (normalised, with a warning).
     """
 
     def __init__(
@@ -435,10 +499,15 @@ class RosbagSource:
         depth_scale: float | None = None,
         intrinsics: CameraIntrinsics | None = None,
         layout: str = "auto",
+        check_units: bool = True,
     ) -> None:
         self.path = Path(path)
         if not self.path.exists():
             raise ValueError(f"{self.path}: no such bag")
+        for name, v in (("max_dt", max_dt), ("max_pose_dt", max_pose_dt)):
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"{self.path}: {name} must be a non-negative number of seconds, got {v!r}")
+        self.check_units = bool(check_units)
         if poses not in ("auto", "tf", "topic", "none"):
             raise ValueError(f"poses must be auto, tf, topic or none, got {poses!r}")
         if layout not in ("auto", "ros", "realsense"):
@@ -453,7 +522,7 @@ class RosbagSource:
             self._choose_topics(topics, rgb_topic, depth_topic, info_topic, depth_info_topic, pose_topic, poses, layout)
             self._scan(reader)
         finally:
-            reader.close()
+            _close(reader)
         self._setup(world_frame, camera_frame, depth_scale, intrinsics, stride, max_frames)
 
     # -- pass 1 ----------------------------------------------------------------------
@@ -520,8 +589,9 @@ class RosbagSource:
         self.tf = TfBuffer()
         self._pose_track: _Track | None = None
         self._pose_child = ""
+        self._n_pose_nonunit = 0
         self.realsense_depth_units: float | None = None
-        try:
+        with _bag_errors(self.path):
             for conn, logtime, raw in reader.messages(connections=conns):
                 topic = conn.topic
                 if topic in self._stamps:
@@ -544,22 +614,30 @@ class RosbagSource:
                 elif topic == self.pose_topic:
                     self._add_pose(msg, conn.msgtype)
                 elif conn.msgtype == FLOAT32:
-                    self.realsense_depth_units = float(msg.data)
-        except _read_errors() as e:
-            raise ValueError(f"{self.path}: the bag is truncated or corrupt ({type(e).__name__}: {e})") from None
+                    units = float(msg.data)
+                    if not (math.isfinite(units) and 0 < units < 1.0):
+                        raise ValueError(f"{self.path}: {topic} says the depth unit is {units!r} m; expected a small positive number (0.001)")
+                    self.realsense_depth_units = units
         self.tf.freeze()
         if self._pose_track is not None:
             self._pose_track.freeze()
         for topic, stamps in self._stamps.items():
             if not stamps:
                 raise ValueError(f"{self.path}: topic {topic} holds no messages")
+            if not np.all(np.isfinite(stamps)):
+                raise ValueError(f"{self.path}: topic {topic} has non-finite stamps")
+        self.n_nonunit_quaternions = self.tf.n_nonunit_quaternions + self._n_pose_nonunit
+        if self.n_nonunit_quaternions:
+            log.warning("%s: %d TF / pose quaternions were off unit norm by more than %g; normalised",
+                        self.path, self.n_nonunit_quaternions, QUAT_NORM_TOLERANCE)
 
     def _add_pose(self, msg: Any, msgtype: str) -> None:
         pose = msg.pose.pose if msgtype == ODOMETRY else msg.pose
         try:
-            t, q = _transform_matrix(pose.position, pose.orientation)
+            t, q, off_unit = _transform_matrix(pose.position, pose.orientation)
         except ValueError:
             return
+        self._n_pose_nonunit += off_unit
         if self._pose_track is None:
             self._pose_track = _Track(_strip(msg.header.frame_id))
             self._pose_child = _strip(msg.child_frame_id) if msgtype == ODOMETRY else ""
@@ -579,8 +657,8 @@ class RosbagSource:
             self.depth_scale = self.realsense_depth_units
         else:
             self.depth_scale = 0.001
-        if self.depth_scale <= 0:
-            raise ValueError(f"{self.path}: depth_scale must be positive, got {self.depth_scale}")
+        if not (math.isfinite(self.depth_scale) and self.depth_scale > 0):
+            raise ValueError(f"{self.path}: depth_scale must be a positive number of metres per unit, got {self.depth_scale}")
         if intrinsics is None:
             if self.info_topic in self._info_errors:
                 raise ValueError(self._info_errors[self.info_topic])
@@ -603,7 +681,18 @@ class RosbagSource:
             )
 
         rgb_st, depth_st = self._stamps[self.rgb_topic], self._stamps[self.depth_topic]
-        pairs = associate_stamps(rgb_st, depth_st, self.max_dt)
+        # A colour stamp that does not follow the previous one (a duplicated or reordered
+        # message) would yield frames out of time order: skip it and count it.
+        in_order, last = [], -np.inf
+        for i, t in enumerate(rgb_st):
+            if t > last:
+                in_order.append(i)
+                last = t
+        self.n_out_of_order = len(rgb_st) - len(in_order)
+        if self.n_out_of_order:
+            log.warning("%s: %d colour messages on %s are duplicated or out of time order; skipped",
+                        self.path, self.n_out_of_order, self.rgb_topic)
+        pairs = [(in_order[a], j) for a, j in associate_stamps([rgb_st[i] for i in in_order], depth_st, self.max_dt)]
         if not pairs:
             ds = np.sort(np.asarray(depth_st))
             pos = np.clip(np.searchsorted(ds, rgb_st), 1, len(ds) - 1) if len(ds) > 1 else np.zeros(len(rgb_st), int)
@@ -612,7 +701,7 @@ class RosbagSource:
                 f"{self.path}: colour ({self.rgb_topic}) and depth ({self.depth_topic}) are not synchronised: "
                 f"the nearest depth is {float(np.median(near)):.3f} s away (median), max_dt = {self.max_dt} s"
             )
-        self.n_unpaired = len(rgb_st) - len(pairs)
+        self.n_unpaired = len(in_order) - len(pairs)
         self.world_frame = self._resolve_world(world_frame)
         items = []
         self.n_without_pose = 0
@@ -695,31 +784,37 @@ class RosbagSource:
         depth_slot = {j: k for k, (_, j, _, _) in enumerate(self._items)}
         pending: dict[int, dict[str, np.ndarray]] = {}
         counts = {self.rgb_topic: 0, self.depth_topic: 0}
-        next_k = 0
         reader = _open_reader(self._bag)
+        units = DepthUnitCheck(
+            str(self.path), self.depth_scale, "metres", f"depth_scale (now {self.depth_scale:g} m per unit)"
+        ) if self.check_units else None
         try:
-            conns = [c for c in reader.connections if c.topic in counts]
-            for conn, _logtime, raw in reader.messages(connections=conns):
-                topic = conn.topic
-                n = counts[topic]
-                counts[topic] += 1
-                slot = (rgb_slot if topic == self.rgb_topic else depth_slot).get(n)
-                if slot is not None:
-                    where = f"{self.path} {topic} message {n} (frame {slot})"
-                    msg = reader.deserialize(raw, conn.msgtype)
-                    if topic == self.rgb_topic:
-                        pending.setdefault(slot, {})["rgb"] = decode_color(msg, conn.msgtype, where)
-                    else:
-                        pending.setdefault(slot, {})["depth"] = self._depth(msg, conn.msgtype, where)
-                while next_k in pending and len(pending[next_k]) == 2:
-                    yield self._frame(next_k, pending.pop(next_k))
-                    next_k += 1
-                if next_k == len(self._items):
-                    break
-        except _read_errors() as e:
-            raise ValueError(f"{self.path}: the bag is truncated or corrupt ({type(e).__name__}: {e})") from None
+            with _bag_errors(self.path):
+                yield from checked(self._decode(reader, rgb_slot, depth_slot, pending, counts), units)
         finally:
-            reader.close()
+            _close(reader)
+
+    def _decode(self, reader: Any, rgb_slot: dict[int, int], depth_slot: dict[int, int],
+                pending: dict[int, dict[str, np.ndarray]], counts: dict[str, int]) -> Iterator[Frame]:
+        next_k = 0
+        conns = [c for c in reader.connections if c.topic in counts]
+        for conn, _logtime, raw in reader.messages(connections=conns):
+            if next_k == len(self._items):
+                break
+            topic = conn.topic
+            n = counts[topic]
+            counts[topic] += 1
+            slot = (rgb_slot if topic == self.rgb_topic else depth_slot).get(n)
+            if slot is not None:
+                where = f"{self.path} {topic} message {n} (frame {slot})"
+                msg = reader.deserialize(raw, conn.msgtype)
+                if topic == self.rgb_topic:
+                    pending.setdefault(slot, {})["rgb"] = decode_color(msg, conn.msgtype, where)
+                else:
+                    pending.setdefault(slot, {})["depth"] = self._depth(msg, conn.msgtype, where)
+            while next_k in pending and len(pending[next_k]) == 2:
+                yield self._frame(next_k, pending.pop(next_k))
+                next_k += 1
         if next_k < len(self._items):
             raise ValueError(f"{self.path}: bag ended after {next_k} of {len(self._items)} frames (truncated?)")
 

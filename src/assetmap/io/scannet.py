@@ -23,7 +23,9 @@ from pathlib import Path
 import numpy as np
 
 from assetmap.geometry.camera import CameraIntrinsics
-from assetmap.io.open import check_depth_units, read_depth_png, read_rgb, select_indices
+from assetmap.io.atomic import read_text
+from assetmap.io.open import open_image, read_depth_png, read_rgb, select_indices
+from assetmap.io.units import DepthUnitCheck, check_depth_units, checked
 from assetmap.types import Frame
 
 log = logging.getLogger(__name__)
@@ -33,21 +35,38 @@ def read_matrix(path: Path, shape: tuple[int, int] = (4, 4)) -> np.ndarray:
     """Read a whitespace-separated matrix text file (may hold ``-inf``).
 
     Raises:
-        ValueError: naming the file when it is missing or not of ``shape``.
+        ValueError: naming the file (and line) when it is missing, not text, not numeric
+            or not of ``shape``.
     """
-    try:
-        values = [float(x) for x in path.read_text().split()]
-    except FileNotFoundError:
-        raise ValueError(f"{path}: not found") from None
-    except ValueError as e:
-        raise ValueError(f"{path}: not a numeric matrix ({e})") from None
+    if not path.exists():
+        raise ValueError(f"{path}: not found")
+    values = []
+    for lineno, line in enumerate(read_text(path, "matrix file").splitlines(), 1):
+        for token in line.split():
+            try:
+                values.append(float(token))
+            except ValueError:
+                raise ValueError(f"{path}:{lineno}: not a numeric matrix (bad value {token[:40]!r})") from None
     if len(values) != shape[0] * shape[1]:
         raise ValueError(f"{path}: expected {shape[0]}x{shape[1]} values, got {len(values)}")
     return np.asarray(values, dtype=np.float64).reshape(shape)
 
 
-def intrinsics_from_matrix(M: np.ndarray, width: int, height: int) -> CameraIntrinsics:
-    return CameraIntrinsics(width, height, M[0, 0], M[1, 1], M[0, 2], M[1, 2])
+def intrinsics_from_matrix(M: np.ndarray, width: int, height: int, path: Path | str = "intrinsics") -> CameraIntrinsics:
+    """Intrinsics of a (4, 4) or (3, 3) matrix whose upper-left 3 x 3 is K; errors name ``path``."""
+    try:
+        return CameraIntrinsics(width, height, M[0, 0], M[1, 1], M[0, 2], M[1, 2])
+    except ValueError as e:
+        raise ValueError(f"{path}: {e}") from None
+
+
+def _image_size(path: Path, what: str) -> tuple[int, int]:
+    """(width, height) from an image's header; errors name the file."""
+    img = open_image(path, what)
+    try:
+        return img.size
+    finally:
+        img.close()
 
 
 def _frame_number(p: Path) -> int:
@@ -67,6 +86,8 @@ class ScanNetSource:
         intrinsics: override the intrinsics of the (depth-sized) frames.
         depth_scale: raw depth units per metre (ScanNet: 1000).
         fps: frame rate used for timestamps (the export has none).
+        check_units: check the depth scale against the camera motion over the first
+            frames (``assetmap.io.units``); the per-frame median check always runs.
     """
 
     def __init__(
@@ -77,18 +98,28 @@ class ScanNetSource:
         intrinsics: CameraIntrinsics | None = None,
         depth_scale: float = 1000.0,
         fps: float = 30.0,
+        check_units: bool = True,
     ) -> None:
         self.path = Path(path)
         for sub in ("color", "depth", "pose"):
             if not (self.path / sub).is_dir():
                 raise ValueError(f"{self.path}: missing {sub}/ (a ScanNet export has color/, depth/, pose/, intrinsic/)")
-        if depth_scale <= 0 or fps <= 0:
-            raise ValueError(f"{self.path}: depth_scale and fps must be positive")
+        for name, v in (("depth_scale", depth_scale), ("fps", fps)):
+            if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
+                raise ValueError(f"{self.path}: {name} must be a positive number, got {v!r}")
         self.depth_scale = float(depth_scale)
         self.fps = float(fps)
-        depth_files = sorted(self.path.glob("depth/*.png"), key=_frame_number)
-        if not depth_files:
+        self.check_units = bool(check_units)
+        self.floor_z = None  # the scan's own frame: z roughly up, floor height unknown
+        numbered: dict[int, Path] = {}
+        for d in self.path.glob("depth/*.png"):
+            i = _frame_number(d)
+            if i in numbered:
+                raise ValueError(f"{d}: frame number {i} is also {numbered[i].name} (one file per frame)")
+            numbered[i] = d
+        if not numbered:
             raise ValueError(f"{self.path / 'depth'}: no depth PNGs")
+        depth_files = [numbered[i] for i in sorted(numbered)]
         self._intrinsics = intrinsics or self._load_intrinsics(depth_files[0])
         items = []
         self.n_invalid_pose = 0
@@ -99,6 +130,8 @@ class ScanNetSource:
             if not np.all(np.isfinite(T)):
                 self.n_invalid_pose += 1
                 continue
+            if not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0], atol=1e-6):
+                raise ValueError(f"{pose_file}: bottom row must be 0 0 0 1, got {T[3].tolist()}")
             items.append((i, self.path / "color" / f"{i}.jpg", d, T, pose_file))
         if self.n_invalid_pose:
             log.info("%s: %d frames with an invalid (-inf) pose skipped", self.path, self.n_invalid_pose)
@@ -108,24 +141,23 @@ class ScanNetSource:
         self._items = [items[k] for k in select_indices(len(items), stride, max_frames)]
 
     def _load_intrinsics(self, first_depth: Path) -> CameraIntrinsics:
-        from PIL import Image
-
-        with Image.open(first_depth) as img:
-            w, h = img.size
+        w, h = _image_size(first_depth, "depth")
         f_depth = self.path / "intrinsic" / "intrinsic_depth.txt"
         if f_depth.is_file():
-            return intrinsics_from_matrix(read_matrix(f_depth), w, h)
+            return intrinsics_from_matrix(read_matrix(f_depth), w, h, f_depth)
         f_color = self.path / "intrinsic" / "intrinsic_color.txt"
         if not f_color.is_file():
             raise ValueError(f"{self.path / 'intrinsic'}: neither intrinsic_depth.txt nor intrinsic_color.txt found")
         firsts = sorted(self.path.glob("color/*.jpg"), key=_frame_number)
         if not firsts:
             raise ValueError(f"{self.path / 'color'}: no colour JPEGs")
-        with Image.open(firsts[0]) as img:
-            cw, ch = img.size
+        cw, ch = _image_size(firsts[0], "colour")
         M = read_matrix(f_color)
         sx, sy = w / cw, h / ch
-        return CameraIntrinsics(w, h, M[0, 0] * sx, M[1, 1] * sy, (M[0, 2] + 0.5) * sx - 0.5, (M[1, 2] + 0.5) * sy - 0.5)
+        try:
+            return CameraIntrinsics(w, h, M[0, 0] * sx, M[1, 1] * sy, (M[0, 2] + 0.5) * sx - 0.5, (M[1, 2] + 0.5) * sy - 0.5)
+        except ValueError as e:
+            raise ValueError(f"{f_color}: {e}") from None
 
     @property
     def intrinsics(self) -> CameraIntrinsics:
@@ -135,14 +167,17 @@ class ScanNetSource:
         return len(self._items)
 
     def __iter__(self) -> Iterator[Frame]:
+        fix = f"depth_scale (now {self.depth_scale:g} units per metre)"
+        units = DepthUnitCheck(str(self.path), self.depth_scale, "per_metre", fix) if self.check_units else None
+        return checked(self._frames(fix), units)
+
+    def _frames(self, fix: str) -> Iterator[Frame]:
         K = self._intrinsics
         for index, (number, color_path, depth_path, T, pose_file) in enumerate(self._items):
-            depth = read_depth_png(depth_path, 1.0 / self.depth_scale)
+            depth = read_depth_png(depth_path, 1.0 / self.depth_scale, expected=(K.width, K.height))
             where = f"{depth_path} (frame {index})"
-            if depth.shape != K.shape:
-                raise ValueError(f"{where}: depth size {depth.shape} differs from the intrinsics' {K.shape}")
             rgb = read_rgb(color_path, size=(K.width, K.height))
-            check_depth_units(depth, where, fix=f"depth_scale (now {self.depth_scale:g} units per metre)")
+            check_depth_units(depth, where, fix=fix)
             try:
                 yield Frame(index, number / self.fps, rgb, depth, K, T, source=str(color_path))
             except ValueError as e:

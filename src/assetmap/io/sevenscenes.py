@@ -21,14 +21,17 @@ from pathlib import Path
 import numpy as np
 
 from assetmap.geometry.camera import CameraIntrinsics
-from assetmap.io.open import check_depth_units, read_depth_png, read_rgb, select_indices
+from assetmap.io.open import read_depth_png, read_rgb, select_indices
 from assetmap.io.scannet import read_matrix
+from assetmap.io.units import DepthUnitCheck, check_depth_units, checked
 from assetmap.types import Frame
 
 log = logging.getLogger(__name__)
 
 SEVENSCENES_INTRINSICS = CameraIntrinsics(640, 480, 585.0, 585.0, 320.0, 240.0)
 _FRAME = re.compile(r"frame-(\d+)\.color\.png$")
+# The files round poses to about 6 digits; a rotation further from orthonormal is damaged.
+_ORTHO_TOL = 1e-3
 
 
 class SevenScenesSource:
@@ -42,6 +45,8 @@ class SevenScenesSource:
         intrinsics: override the default intrinsics.
         depth_scale: raw depth units per metre (7-Scenes: 1000).
         fps: frame rate used for timestamps.
+        check_units: check the depth scale against the camera motion over the first
+            frames (``assetmap.io.units``); the per-frame median check always runs.
     """
 
     def __init__(
@@ -53,14 +58,18 @@ class SevenScenesSource:
         intrinsics: CameraIntrinsics | None = None,
         depth_scale: float = 1000.0,
         fps: float = 30.0,
+        check_units: bool = True,
     ) -> None:
         self.path = Path(path)
         if not self.path.is_dir():
             raise ValueError(f"{self.path}: not a folder")
-        if depth_scale <= 0 or fps <= 0:
-            raise ValueError(f"{self.path}: depth_scale and fps must be positive")
+        for name, v in (("depth_scale", depth_scale), ("fps", fps)):
+            if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
+                raise ValueError(f"{self.path}: {name} must be a positive number, got {v!r}")
         self.depth_scale = float(depth_scale)
         self.fps = float(fps)
+        self.check_units = bool(check_units)
+        self.floor_z = None  # the KinectFusion world: not z-up
         self._intrinsics = intrinsics or SEVENSCENES_INTRINSICS
         if any(self.path.glob("frame-*.color.png")):
             seq_dirs = [self.path]
@@ -75,12 +84,15 @@ class SevenScenesSource:
         offset = 0.0
         self.n_invalid_pose = 0
         for seq in seq_dirs:
-            numbered = []
+            by_number: dict[int, Path] = {}
             for p in seq.iterdir():
                 m = _FRAME.match(p.name)
                 if m:
-                    numbered.append((int(m.group(1)), p))
-            numbered.sort()
+                    number = int(m.group(1))
+                    if number in by_number:
+                        raise ValueError(f"{p}: frame number {number} is also {by_number[number].name} (one file per frame)")
+                    by_number[number] = p
+            numbered = sorted(by_number.items())
             for number, color in numbered:
                 stem = color.name[: -len(".color.png")]
                 pose_path = seq / f"{stem}.pose.txt"
@@ -89,8 +101,13 @@ class SevenScenesSource:
                     # Rare in 7-Scenes, but a lost pose must not reach the map.
                     self.n_invalid_pose += 1
                     continue
+                R = T[:3, :3]
+                if not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0], atol=1e-6) or not np.allclose(R @ R.T, np.eye(3), atol=_ORTHO_TOL) \
+                        or np.linalg.det(R) < 0:
+                    raise ValueError(f"{pose_path}: not a rigid camera-to-world transform (rotation not orthonormal "
+                                     "or bottom row not 0 0 0 1)")
                 # Poses are written with ~6 digits: re-orthonormalise the rotation.
-                U, _, Vt = np.linalg.svd(T[:3, :3])
+                U, _, Vt = np.linalg.svd(R)
                 T[:3, :3] = U @ Vt
                 items.append((offset + number / self.fps, color, seq / f"{stem}.depth.png", T))
             if numbered:
@@ -110,12 +127,15 @@ class SevenScenesSource:
         return len(self._items)
 
     def __iter__(self) -> Iterator[Frame]:
+        fix = f"depth_scale (now {self.depth_scale:g} units per metre)"
+        units = DepthUnitCheck(str(self.path), self.depth_scale, "per_metre", fix) if self.check_units else None
+        return checked(self._frames(fix), units)
+
+    def _frames(self, fix: str) -> Iterator[Frame]:
         K = self._intrinsics
+        size = (K.width, K.height)
         for index, (stamp, color_path, depth_path, T) in enumerate(self._items):
-            depth = read_depth_png(depth_path, 1.0 / self.depth_scale, invalid=65535)
-            rgb = read_rgb(color_path)
-            where = f"{depth_path} (frame {index})"
-            if depth.shape != K.shape or rgb.shape[:2] != K.shape:
-                raise ValueError(f"{where}: rgb {rgb.shape[:2]} / depth {depth.shape} differ from the intrinsics' {K.shape}")
-            check_depth_units(depth, where, fix=f"depth_scale (now {self.depth_scale:g} units per metre)")
+            depth = read_depth_png(depth_path, 1.0 / self.depth_scale, invalid=65535, expected=size)
+            rgb = read_rgb(color_path, expected=size)
+            check_depth_units(depth, f"{depth_path} (frame {index})", fix=fix)
             yield Frame(index, stamp, rgb, depth, K, T, source=str(color_path))
