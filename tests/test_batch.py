@@ -19,24 +19,6 @@ FRAMES = 12
 SEEDS = (0, 1, 2)
 
 
-def _without_timings(path: Path) -> dict:
-    """map.json or report.json without wall-clock timings.
-
-    TODO(lead, map.json timings): drop this stripping once the settling timings
-    (``settle_s``, ``decomposition_s``, ...) leave map.json's metadata and report.json's
-    ``settling``; then compare the files byte for byte.
-    """
-
-    def strip(x):
-        if isinstance(x, dict):
-            return {k: strip(v) for k, v in x.items() if not (k.endswith("_s") or k == "timings")}
-        if isinstance(x, list):
-            return [strip(v) for v in x]
-        return x
-
-    return strip(json.loads(path.read_text()))
-
-
 # -- without Ray ----------------------------------------------------------------------------
 
 
@@ -63,7 +45,7 @@ def test_a_run_is_finished_with_its_map_and_report_and_no_checkpoint(tmp_path):
     assert not is_finished(tmp_path)
     (tmp_path / "report.json").write_text("{}")
     assert is_finished(tmp_path)
-    (tmp_path / "checkpoint.json").write_text("{}")
+    (tmp_path / "checkpoint.npz").write_bytes(b"")
     assert not is_finished(tmp_path)  # a killed run: resumed, not skipped
 
 
@@ -75,6 +57,18 @@ def test_task_options_carry_resources_retries_and_threads():
     assert RayConfig(cpus_per_task=0.5).task_options()["runtime_env"]["env_vars"]["OMP_NUM_THREADS"] == "1"
     with pytest.raises(ValueError, match="cpus_per_task"):
         RayConfig(cpus_per_task=0).validate()
+
+
+def _library_of(library, n: int, root: Path):
+    """An on-disk library of the first ``n`` assets of ``library`` (added to what ``root`` holds)."""
+    from assetmap.assets.library import AssetLibrary
+
+    lib = AssetLibrary.create(root)
+    for a in list(library)[:n]:
+        lib.add_mesh(a.asset_id, library.mesh(a.asset_id), a.category, a.label, library.entry(a.asset_id)["params"],
+                     source="test", save=False)
+    lib.save()
+    return AssetLibrary.load(root)
 
 
 # -- on a local Ray with 2 CPUs -------------------------------------------------------------
@@ -126,9 +120,7 @@ def test_batch_maps_exactly_what_serial_runs_map(batch_run, sequences, serial_ru
     for seq, outcome in zip(sequences, result.outcomes, strict=True):
         assert outcome.name == seq.name and outcome.status == "mapped" and outcome.attempts == 1
         serial, batch = serial_runs / seq.name, out / seq.name
-        for name in ("map.json", "report.json"):
-            assert _without_timings(batch / name) == _without_timings(serial / name), name
-        for name in ("config.json", "map.usda", "slots.npz"):
+        for name in ("map.json", "report.json", "config.json", "map.usda", "slots.npz"):
             assert (batch / name).read_bytes() == (serial / name).read_bytes(), name
         assert outcome.objects == json.loads((serial / "report.json").read_text())["objects"]
         objects += outcome.objects
@@ -169,7 +161,7 @@ def test_a_killed_task_is_retried_and_resumes_to_the_same_map(ray_cluster, seque
     assert outcome.attempts == 2 and outcome.resumed
     run = tmp_path / "out" / victim
     assert is_finished(run)
-    assert _without_timings(run / "map.json") == _without_timings(serial_runs / victim / "map.json")
+    assert (run / "map.json").read_bytes() == (serial_runs / victim / "map.json").read_bytes()
 
 
 @pytest.mark.slow
@@ -198,19 +190,10 @@ def test_rerun_skips_finished_runs_and_reports_a_bad_sequence(batch_run, sequenc
 
 @pytest.mark.slow
 def test_sharded_index_equals_the_serial_one_and_refreshes_only_changes(ray_cluster, library, tmp_path):
-    from assetmap.assets.library import AssetLibrary
     from assetmap.batch.index import ray_embed_assets
     from assetmap.retrieval import AssetIndex, IndexConfig, make_embedder
 
-    def library_of(n: int, root: Path) -> AssetLibrary:
-        lib = AssetLibrary.create(root)
-        for a in list(library)[:n]:
-            lib.add_mesh(a.asset_id, library.mesh(a.asset_id), a.category, a.label, library.entry(a.asset_id)["params"],
-                         source="test", save=False)
-        lib.save()
-        return AssetLibrary.load(root)
-
-    subset = library_of(7, tmp_path / "lib")
+    subset = _library_of(library, 7, tmp_path / "lib")
     emb, cfg = make_embedder("geometric"), IndexConfig()
     serial = AssetIndex.build(subset, emb, cfg)
     seen: list[str] = []
@@ -223,8 +206,20 @@ def test_sharded_index_equals_the_serial_one_and_refreshes_only_changes(ray_clus
     assert sharded.mesh_hashes == serial.mesh_hashes and sharded.meta == serial.meta
 
     # Refreshing through Ray embeds only the asset that is new to the index.
-    bigger = library_of(8, tmp_path / "lib")
+    bigger = _library_of(library, 8, tmp_path / "lib")
     update = serial.refresh(bigger, emb, embed_many=ray_embed_assets(RayConfig(memory_gb_per_task=1.0)))
     assert update.embedded == [list(library)[7].asset_id] and len(update.reused) == 7
     full = AssetIndex.build(bigger, emb, cfg)
     assert update.index.vectors.tobytes() == full.vectors.tobytes() and update.index.asset_ids == full.asset_ids
+
+
+@pytest.mark.slow
+def test_index_cli_with_ray_writes_the_serial_index(ray_cluster, library, tmp_path):
+    from assetmap.cli import main
+    from assetmap.retrieval import AssetIndex, make_embedder
+
+    lib = _library_of(library, 5, tmp_path / "lib")
+    assert main(["index", "build", str(lib.root), "--ray", "--shard-size", "2", "--memory-gb-per-task", "1"]) == 0
+    cached = AssetIndex.load(lib.root, "geometric")
+    serial = AssetIndex.build(lib, make_embedder("geometric"))
+    assert cached.asset_ids == serial.asset_ids and cached.vectors.tobytes() == serial.vectors.tobytes()

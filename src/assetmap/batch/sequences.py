@@ -8,7 +8,7 @@ node sees at the same path (a laptop's disk for a local Ray; NFS, a ReadWriteMan
 or a mounted bucket on a cluster), and return only a small summary per sequence.
 
 A run folder is finished when ``map.json`` and ``report.json`` exist and
-``checkpoint.json`` does not: a rerun skips it. A task whose worker dies (killed, out of
+``checkpoint.npz`` does not: a rerun skips it. A task whose worker dies (killed, out of
 memory, node lost) is retried by Ray and resumes from the run's checkpoint; a sequence
 that still fails is reported, and the others go on. ``DIR/.batch/<name>.json`` holds
 each task's attempt count and frames done (the batch progress bar reads it), and
@@ -17,6 +17,7 @@ each task's attempt count and frames done (the batch progress bar reads it), and
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 import socket
@@ -26,16 +27,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+from assetmap import checkpoint
 from assetmap.batch.cluster import RayConfig
 from assetmap.config import MapperConfig
 from assetmap.io.atomic import read_json, write_json
-from assetmap.mapper import FrameReport
+from assetmap.stages.contracts import FrameReport
 
 log = logging.getLogger(__name__)
 
 SUMMARY_SCHEMA = "assetmap.batch/1"
 STATUS_DIR = ".batch"
-CHECKPOINT_FILE = "checkpoint.json"
 
 FrameHook = Callable[[str, FrameReport], None]
 """``hook(sequence_name, report)``, called in the worker after every frame."""
@@ -61,6 +62,8 @@ class SequenceJob:
     """Stop after this many frames."""
     poses: str = "recorded"
     """Sequence folders only: ``recorded`` or ``ground_truth`` poses."""
+    resume: bool = True
+    """Continue from a checkpoint left in the run folder (by a killed task or batch)."""
 
 
 def make_jobs(sequences: Sequence[str | Path], assets: str | Path, out_dir: str | Path, format: str = "auto",
@@ -96,7 +99,7 @@ def is_finished(run_dir: str | Path) -> bool:
     """A run folder that a rerun skips: ``map.json`` and ``report.json`` written, no checkpoint left."""
     run_dir = Path(run_dir)
     return (run_dir / "map.json").is_file() and (run_dir / "report.json").is_file() \
-        and not (run_dir / CHECKPOINT_FILE).exists()
+        and not (run_dir / checkpoint.NAME).exists()
 
 
 def map_sequence(job: SequenceJob, config: MapperConfig,
@@ -106,13 +109,16 @@ def map_sequence(job: SequenceJob, config: MapperConfig,
 
     Mirrors ``commands.pipeline.run_with_progress``: open the source (``--poses
     ground_truth`` through ``FolderSource``), load the library and its cached retrieval
-    index, build the ``Mapper``, :func:`~assetmap.pipeline.run_sequence`. A run folder
-    holding a checkpoint is resumed from it (same config, same map). ``on_open(n)`` is
+    index (with the config's embedder backend), build the ``Mapper``,
+    :func:`~assetmap.pipeline.run_sequence`. A run folder
+    holding a checkpoint is resumed from it when ``job.resume`` (the checkpoint must
+    belong to this run: same source, config and library). ``on_open(n)`` is
     told the source's frame count, ``on_frame(report)`` is called after every frame.
 
     Returns:
         ``{"frames", "objects", "wall_s", "resumed"}``.
     """
+    from assetmap import backends
     from assetmap.assets.library import AssetLibrary
     from assetmap.io.folder import FolderSource
     from assetmap.io.open import open_source
@@ -130,9 +136,11 @@ def map_sequence(job: SequenceJob, config: MapperConfig,
     if on_open is not None:
         on_open(len(source))
     library = AssetLibrary.load(job.assets)
-    retriever = Retriever.for_library(library, config=config.retrieval.index)
-    mapper = Mapper(config, library, retriever=retriever)
-    resume = (job.out / CHECKPOINT_FILE).is_file()
+    context = backends.BuildContext(library=library, sequence_dir=job.sequence)
+    embedder = backends.build("embedder", config.retrieval.embedder, config, context)
+    retriever = Retriever.for_library(library, embedder, config=config.retrieval.index)
+    mapper = Mapper(config, library, context, retriever=retriever)
+    resume = job.resume and (job.out / checkpoint.NAME).is_file()
     result = run_sequence(source, library, config, job.out, resume=resume, on_frame=on_frame, mapper=mapper)
     return {"frames": int(result.timings["frames"]), "objects": len(result.scene.objects),
             "wall_s": time.perf_counter() - t0, "resumed": resume}
@@ -226,11 +234,13 @@ def run_batch(jobs: Sequence[SequenceJob], config: MapperConfig, ray_config: Ray
     """Map ``jobs`` in Ray tasks and write ``summary.json`` next to their run folders.
 
     Needs a running Ray (:func:`~assetmap.batch.cluster.ray_session`). Finished run
-    folders are skipped unless ``force``. The library's retrieval index is brought up to
+    folders are skipped, and unfinished ones with a checkpoint resumed, unless ``force``
+    (every sequence mapped from its first frame). The library's retrieval index is brought up to
     date first, in Ray tasks over shards of the library, so no two tasks build it.
     ``on_progress`` is called every ``poll_s`` seconds in this process; ``hook`` runs in
     the workers after every frame (it must be picklable).
     """
+    from assetmap import backends
     from assetmap.assets.library import AssetLibrary
     from assetmap.batch.cluster import import_ray
     from assetmap.batch.index import ray_embed_assets
@@ -255,10 +265,11 @@ def run_batch(jobs: Sequence[SequenceJob], config: MapperConfig, ray_config: Ray
         if not force and is_finished(job.out):
             outcomes[job.name] = _skipped(job)
         else:
-            todo.append(job)
+            todo.append(dataclasses.replace(job, resume=False) if force else job)
     if todo:
-        AssetIndex.update_cache(AssetLibrary.load(assets), config=config.retrieval.index,
-                                embed_many=ray_embed_assets(ray_config))
+        library = AssetLibrary.load(assets)
+        embedder = backends.build("embedder", config.retrieval.embedder, config, backends.BuildContext(library=library))
+        AssetIndex.update_cache(library, embedder, config.retrieval.index, embed_many=ray_embed_assets(ray_config))
     task = ray.remote(run_task).options(**ray_config.task_options())
     config_ref = ray.put(config)
     pending: dict[Any, SequenceJob] = {}

@@ -29,16 +29,24 @@ class Batch:
     """Input format of every sequence: auto, folder, tum, scannet, 7scenes, rosbag, realsense."""
     preset: Literal["default", "fast", "paper"] = "default"
     """Named configuration (see assetmap.config.preset)."""
+    config: Path | None = None
+    """A run's config.json to map every sequence with (replaces --preset; the backend flags below still apply)."""
+    segmenter: str | None = None
+    """Segmenter backend: geometric, oracle (synthetic sequences), or auto (`assetmap info` lists them)."""
+    embedder: str | None = None
+    """Retrieval embedder backend: geometric, or auto."""
+    physics: str | None = None
+    """Physics backend for settling: pybullet, none, or auto."""
     stride: int = 1
     """Use every N-th frame."""
     max_frames: int | None = None
     """Stop after this many frames of each sequence."""
     no_settle: bool = False
-    """Skip physics settling."""
+    """Skip physics settling (the same as --physics none)."""
     poses: Literal["recorded", "ground_truth"] = "recorded"
     """Sequence folders only: map with the recorded poses (odometry) or with gt/poses.json."""
     force: bool = False
-    """Map every sequence again, finished or not."""
+    """Map every sequence again from its first frame, finished or not."""
 
     def run(self) -> int:
         from contextlib import ExitStack
@@ -47,12 +55,11 @@ class Batch:
 
         from assetmap.batch.cluster import ray_session
         from assetmap.batch.sequences import make_jobs, run_batch
-        from assetmap.config import preset
+        from assetmap.commands.pipeline import resolve_config
         from assetmap.console import console, progress
 
-        cfg = preset(self.preset)
-        if self.no_settle:
-            cfg.settle = None
+        cfg = resolve_config(self.preset, self.config, self.segmenter, self.embedder,
+                             "none" if self.no_settle else self.physics)
         jobs = make_jobs(self.sequences, self.assets, self.out, self.format, self.stride, self.max_frames,
                          self.poses)
         where = "a local Ray" if self.ray.address is None else f"Ray at {self.ray.address}"

@@ -421,6 +421,14 @@ class AssetIndex:
 
     # -- search ---------------------------------------------------------------------------
 
+    @classmethod
+    def stale_reason(cls, library: LibraryLike, embedder: Embedder, config: IndexConfig | None = None) -> str | None:
+        """Why the cached index of ``library`` would not be used as it is (None: it is fresh)."""
+        faiss_path, json_path = cls.paths(library.root, embedder.name)
+        if not (faiss_path.is_file() and json_path.is_file()):
+            return "no cached index"
+        return _stale_reason(json_path, embedder, config or IndexConfig(), library)
+
     @property
     def categories_set(self) -> set[str]:
         """The categories present in the index."""
