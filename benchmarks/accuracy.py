@@ -9,11 +9,14 @@ settling, with the ground-truth segmentation oracle) run on --ablation-scenes.
 
     .venv/bin/python benchmarks/accuracy.py [--split in_library|unseen|both]
         [--scenes small_office hallway lounge] [--seeds 0 1 2] [--stride 1]
-        [--ablation-scenes small_office] [--quick]
+        [--ablation-scenes small_office] [--quick] [--ray [--address auto|ray://HOST:10001]]
 
 ``--split`` picks the scene kinds (``assetmap.synth.splits``): ``in_library`` (the
 built-in scenes), ``unseen`` (furnished only with models outside the library) or
 ``both`` (default); ``--scenes`` overrides it. Both splits are reported separately.
+
+``--ray`` maps the (scene, seed, variant) runs as Ray tasks (a local Ray, or the cluster at
+``--address``; see docs/scale-out.md): the same runs, the same results, in parallel.
 
 Writes benchmarks/results/accuracy.json and accuracy.md. Intermediate sequences and
 runs live in benchmarks/.cache/ (delete it to start afresh).
@@ -86,6 +89,33 @@ def run_one(library: AssetLibrary, seq: Path, variant: str, stride: int) -> tupl
     return d, info
 
 
+def run_in_task(lib_dir: Path, seq: Path, variant: str, stride: int) -> tuple[dict, dict]:
+    """``run_one`` in a Ray task: the library travels as its folder, not as an object."""
+    return run_one(AssetLibrary.load(lib_dir), seq, variant, stride)
+
+
+def run_all(library: AssetLibrary, runs: list[tuple[Path, str]], stride: int, ray_address: str | None,
+            use_ray: bool) -> list[tuple[dict, dict]]:
+    """``run_one`` over ``runs`` ((sequence, variant) pairs), in this process or as Ray tasks."""
+    if not use_ray:
+        out = []
+        for seq, variant in runs:
+            print(f"{seq.name}: {variant} ...", flush=True)
+            out.append(run_one(library, seq, variant, stride))
+        return out
+    from assetmap.batch.cluster import RayConfig, ray_session
+    from assetmap.retrieval.embedder import make_embedder
+    from assetmap.retrieval.index import AssetIndex
+
+    AssetIndex.load_or_build(library, make_embedder(MapperConfig().retrieval.embedder))  # once, not per task
+    ray_config = RayConfig(address=ray_address)
+    with ray_session(ray_config) as ray:
+        task = ray.remote(run_in_task).options(**ray_config.task_options())
+        refs = [task.remote(library.root.resolve(), seq.resolve(), variant, stride) for seq, variant in runs]
+        print(f"{len(refs)} runs as Ray tasks on {ray.cluster_resources().get('CPU', 0):g} CPUs", flush=True)
+        return ray.get(refs)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--split", choices=["in_library", "unseen", "both"], default="both")
@@ -95,6 +125,8 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=None, help="frames per synthetic sequence (default: scene's)")
     ap.add_argument("--ablation-scenes", nargs="*", default=["small_office"])
     ap.add_argument("--quick", action="store_true", help="one seed, small office only, stride 2")
+    ap.add_argument("--ray", action="store_true", help="map the runs as Ray tasks")
+    ap.add_argument("--address", default=None, help="Ray cluster (default: a local Ray in this process)")
     args = ap.parse_args()
     if args.quick:
         args.scenes, args.seeds, args.stride, args.ablation_scenes = ["small_office"], [0], 2, []
@@ -109,16 +141,17 @@ def main() -> None:
     plan = [(s, v) for v in ("full", "odometry drift") for s in args.scenes]
     plan += [(s, v) for s in args.ablation_scenes
              for v in ("no re-ranking", "no reconciliation", "no settling", "oracle segmenter")]
-    for scene, variant in plan:
-        for seed in args.seeds:
-            seq = sequence(scene, seed, args.frames)
-            print(f"{scene} seed {seed}: {variant} ...", flush=True)
-            d, info = run_one(library, seq, variant, args.stride)
-            runs.setdefault(variant, {}).setdefault(scene, []).append(d)
-            infos.setdefault(variant, {}).setdefault(scene, []).append(info | {"seed": seed})
-            c = d["consolidated"] if "consolidated" in d else d
-            print(f"  {json.dumps({k: c.get(k) for k in ('f1_strict', 'f1_relaxed', 'miou')})} "
-                  f"{info['per_frame_s'] * 1000:.0f} ms/frame", flush=True)
+    items = [(scene, seed, variant) for scene, variant in plan for seed in args.seeds]
+    seqs = [sequence(scene, seed, args.frames) for scene, seed, _ in items]
+    results = run_all(library, [(q, v) for q, (_, _, v) in zip(seqs, items, strict=True)], args.stride,
+                      args.address, args.ray)
+    for (scene, seed, variant), (d, info) in zip(items, results, strict=True):
+        print(f"{scene} seed {seed}: {variant}", flush=True)
+        runs.setdefault(variant, {}).setdefault(scene, []).append(d)
+        infos.setdefault(variant, {}).setdefault(scene, []).append(info | {"seed": seed})
+        c = d["consolidated"] if "consolidated" in d else d
+        print(f"  {json.dumps({k: c.get(k) for k in ('f1_strict', 'f1_relaxed', 'miou')})} "
+              f"{info['per_frame_s'] * 1000:.0f} ms/frame", flush=True)
 
     rows = []
     summary: dict[str, dict] = {}
