@@ -28,6 +28,7 @@ GROUP_MODULES = [
     "assetmap.commands.assets",
     "assetmap.commands.index",
     "assetmap.commands.settle",
+    "assetmap.commands.plan",
 ]
 
 
