@@ -110,7 +110,7 @@ def test_errors_name_file_and_frame(tmp_path):
     with pytest.raises(ValueError, match=r"frame 1.*000001\.png.*not found"):
         list(FolderSource(seq))
     (seq / "rgb" / "000002.png").write_bytes(b"not a png")
-    with pytest.raises(ValueError, match=r"frame 2.*unreadable rgb PNG"):
+    with pytest.raises(ValueError, match=r"frame 2.*000002\.png: not a PNG file"):
         FolderSource(seq)[2]
     Image.fromarray(np.zeros((10, 10, 3), np.uint8)).save(seq / "rgb" / "000000.png")
     with pytest.raises(ValueError, match=r"frame 0.*10x10.*32x24"):

@@ -76,9 +76,12 @@ def depth_m(k: int) -> np.ndarray:
 def write_bag(
     path: Path, *, ros1: bool = False, n: int = 8, fps: float = 5.0, rgb: str = "rgb8",
     depth: str = "16UC1", depth_offset: float = 0.004, poses: str = "tf", realsense: bool = False,
-    depth_units: float = 0.001, info: bool = True, half_depth: bool = False,
+    depth_units: float = 0.001, info: bool = True, half_depth: bool = False, storage: str = "sqlite3",
 ) -> Path:
-    """A small bag: colour + depth at ``fps``, camera info, TF tree map->odom->base->optical."""
+    """A small bag: colour + depth at ``fps``, camera info, TF tree map->odom->base->optical.
+
+    ``storage``: the ROS 2 storage plugin, ``"sqlite3"`` (.db3) or ``"mcap"``.
+    """
     from rosbags.typesys import Stores, get_typestore
 
     ts = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
@@ -92,9 +95,10 @@ def write_bag(
 
         writer, ser = Writer(path), ts.serialize_ros1
     else:
-        from rosbags.rosbag2 import Writer
+        from rosbags.rosbag2 import StoragePlugin, Writer
 
-        writer, ser = Writer(path, version=9), ts.serialize_cdr
+        plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+        writer, ser = Writer(path, version=9, storage_plugin=plugin), ts.serialize_cdr
     cam = "camera_color_optical_frame"
     if realsense:
         rgb_t, depth_t = "/device_0/sensor_1/Color_0/image/data", "/device_0/sensor_0/Depth_0/image/data"

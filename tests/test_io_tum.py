@@ -96,7 +96,7 @@ def test_bad_inputs_name_the_file(tmp_path):
         TumSource(seq)
     seq2 = make_tum(tmp_path / "b", n=2)
     next((seq2 / "depth").glob("*.png")).write_bytes(b"not a png")
-    with pytest.raises(ValueError, match=r"depth/.*\.png: cannot decode depth image"):
+    with pytest.raises(ValueError, match=r"depth/.*\.png: not a PNG file"):
         list(TumSource(seq2))
     seq3 = make_tum(tmp_path / "c", n=2)
     (seq3 / "rgb.txt").write_text("abc rgb/x.png\n")

@@ -273,15 +273,21 @@ class MapObject:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> MapObject:
+        scale = np.asarray(d.get("scale", [1.0, 1.0, 1.0]), dtype=np.float64)
+        if scale.size not in (1, 3) or not np.all(np.isfinite(scale)) or np.any(scale <= 0):
+            raise ValueError(f"object {d['id']}: scale must be 1 or 3 positive numbers, got {scale.tolist()}")
+        confidence = float(d.get("confidence", 1.0))
+        if not np.isfinite(confidence):
+            raise ValueError(f"object {d['id']}: confidence is not finite")
         return cls(
             object_id=int(d["id"]),
             asset_id=str(d["asset_id"]),
             category=str(d["category"]),
             label=str(d.get("label", d["category"])),
             T_world_object=np.asarray(d["T_world_object"], dtype=np.float64),
-            scale=np.asarray(d.get("scale", [1.0, 1.0, 1.0]), dtype=np.float64),
+            scale=scale,
             box=OrientedBox.from_dict(d["box"]),
-            confidence=float(d.get("confidence", 1.0)),
+            confidence=confidence,
             asset_path=str(d.get("asset_path", "")),
             provenance=dict(d.get("provenance", {})),
         )
@@ -315,15 +321,21 @@ class SceneMap:
         schema = d.get("schema")
         if schema != MAP_SCHEMA:
             raise ValueError(f"{source}: expected schema {MAP_SCHEMA!r}, got {schema!r}")
+        entries, metadata = d.get("objects", []), d.get("metadata", {})
+        if not isinstance(entries, list) or not all(isinstance(o, dict) for o in entries) or not isinstance(metadata, dict):
+            raise ValueError(f"{source}: 'objects' must be a list of objects and 'metadata' an object")
         try:
-            objects = [MapObject.from_dict(o) for o in d.get("objects", [])]
-        except (KeyError, TypeError, ValueError) as e:
-            raise ValueError(f"{source}: malformed object entry: {e}") from e
-        return cls(
-            objects=objects,
-            metadata=dict(d.get("metadata", {})),
-            T_world_source=np.asarray(d.get("T_world_source", np.eye(4)), dtype=np.float64),
-        )
+            objects = [MapObject.from_dict(o) for o in entries]
+        except (KeyError, TypeError, ValueError, AttributeError) as e:
+            raise ValueError(f"{source}: malformed object entry: {e}") from None
+        ids = [o.object_id for o in objects]
+        if len(set(ids)) != len(ids):
+            raise ValueError(f"{source}: duplicate object id {next(i for i in ids if ids.count(i) > 1)}")
+        try:
+            T_world_source = check_transform(d.get("T_world_source", np.eye(4)), f"{source}: T_world_source")
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"{source}: T_world_source must be a 4x4 rigid transform ({e})") from None
+        return cls(objects=objects, metadata=dict(metadata), T_world_source=T_world_source)
 
     def save(self, path: str | Path) -> Path:
         from assetmap.io.atomic import write_json

@@ -39,6 +39,8 @@ CATALOG_SCHEMA = "assetmap.catalog/1"
 CATEGORIES = ("chair", "table", "door", "storage", "monitor", "other", "clutter")
 #: Meshes larger than this along any axis are refused (usually a centimetre/millimetre model).
 MAX_EXTENT_M = 20.0
+#: An imported asset's largest side must be at least this, metres (smaller: a scale mistake).
+MIN_EXTENT_M = 0.02
 MESH_SUFFIXES = (".glb", ".gltf", ".obj", ".ply", ".off", ".stl")
 
 # glTF is +Y up with the front toward +Z; the library is +Z up with the front toward +X.
@@ -434,7 +436,8 @@ class AssetLibrary:
 
         Raises:
             ValueError naming the file: unreadable or empty mesh, non-finite vertices, a
-            flat mesh, extents over 20 m (pass ``scale=0.01`` for centimetres), unknown
+            flat mesh, a largest side outside 2 cm - 20 m after ``scale`` (over: pass
+            ``scale=0.01`` for centimetres; under: the scale is too small), unknown
             category, an ``asset_id`` already in the library.
         """
         path = Path(path)
@@ -442,17 +445,29 @@ class AssetLibrary:
             raise ValueError(f"{path}: unknown category {category!r}; use one of {', '.join(CATEGORIES)}")
         if up_axis not in ("auto", "y", "z"):
             raise ValueError(f"{path}: up_axis must be 'auto', 'y' or 'z', got {up_axis!r}")
-        if scale is not None and not (np.isfinite(scale) and scale > 0):
+        if scale is not None and not (isinstance(scale, (int, float)) and np.isfinite(scale) and scale > 0):
             raise ValueError(f"{path}: scale must be a positive number, got {scale}")
         if asset_id is not None and asset_id in self:
             raise ValueError(f"{path}: asset id {asset_id!r} is already in library {self.root}")
-        mesh = read_mesh_file(path)
+        try:
+            mesh = read_mesh_file(path)
+        except ValueError as e:
+            if str(e).startswith(str(path)):
+                raise
+            raise ValueError(f"{path}: malformed mesh ({e})") from None
+        except (IndexError, KeyError, TypeError, AttributeError) as e:  # damaged files reach trimesh's internals
+            raise ValueError(f"{path}: malformed mesh ({type(e).__name__}: {e})") from None
         V = np.asarray(mesh.vertices)
+        F = np.asarray(mesh.faces)
+        if V.ndim != 2 or V.shape[1] != 3 or F.ndim != 2 or F.shape[1] != 3:
+            raise ValueError(f"{path}: malformed mesh (vertices {V.shape}, faces {F.shape})")
         bad = ~np.all(np.isfinite(V), axis=1)
         if bad.any():
             raise ValueError(f"{path}: mesh has {int(bad.sum())} non-finite (NaN/inf) vertices")
-        if len(mesh.faces) == 0:
+        if len(F) == 0:
             raise ValueError(f"{path}: mesh is empty (no triangles)")
+        if F.min() < 0 or F.max() >= len(V):
+            raise ValueError(f"{path}: face indices reach {int(F.max())} but the mesh has {len(V)} vertices (corrupt file)")
         axis = up_axis
         if axis == "auto":
             axis = "y" if path.suffix.lower() in (".glb", ".gltf", ".obj") else "z"
@@ -465,6 +480,12 @@ class AssetLibrary:
             raise ValueError(
                 f"{path}: extents {np.round(ext, 2).tolist()} m exceed {MAX_EXTENT_M:g} m; this looks like "
                 "centimetres (pass scale=0.01) or millimetres (scale=0.001)"
+            )
+        if ext.max() < MIN_EXTENT_M:
+            hint = f" after scale={scale:g}" if scale is not None else ""
+            raise ValueError(
+                f"{path}: largest side {ext.max():.3g} m{hint} is under {MIN_EXTENT_M * 100:g} cm; "
+                "furniture is 2 cm - 20 m: check the scale (1 for metres, 0.01 for centimetres, 0.001 for millimetres)"
             )
         if np.any(ext <= 1e-6):
             raise ValueError(f"{path}: mesh is flat (extents {np.round(ext, 4).tolist()} m); need a 3D object")

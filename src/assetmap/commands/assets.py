@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Literal, Union
@@ -121,6 +122,8 @@ class Import:
         src = self.source
         if not src.exists():
             raise ValueError(f"{src}: not found")
+        if self.scale is not None and not (math.isfinite(self.scale) and self.scale > 0):
+            raise ValueError(f"--scale must be a positive number (0.01 for centimetres), got {self.scale}")
         lib = AssetLibrary.create(self.library)
         before = len(lib)
         if src.is_dir() and (src / "catalog.json").is_file() and self.category is None:

@@ -91,6 +91,9 @@ class Convert:
             "converted_from": {"path": str(self.src), "format": self.format, "reader": type(source).__name__,
                                "stride": self.stride, "max_frames": self.max_frames},
         }
+        # The floor height of the written world, when known: the units check of the
+        # folder reader compares the camera height above it with the depth.
+        floor_z = getattr(source, "floor_z", None)
         if self.align_gravity or self.up is not None:
             if self.up is not None:
                 est = gravity_from_up(self.up)
@@ -102,19 +105,29 @@ class Convert:
                                      max_frames=-(-len(source) // k), **opts)
                 est = estimate_gravity(frames_for_gravity(sample, self.gravity_frames))
             metadata["gravity"] = est.to_dict()
+            if not est.already_z_up:
+                # Rotated: an estimated floor is moved to z = 0; a given up vector moves nothing.
+                floor_z = 0.0 if est.method == "floor" else None
             console.print(
                 f"gravity: up {est.tilt_deg:.2f} deg from +z"
                 + (" (already z-up: poses kept as they are)" if est.already_z_up else "; poses rotated to z-up")
             )
             source = AlignedSource(source, est.T_world_source, est)
+        if floor_z is not None:
+            metadata["floor_z"] = float(floor_z)
         writer = FolderSequenceWriter(self.out, source.intrinsics, name=self.name, source=str(self.src), metadata=metadata)
         n = 0
-        with writer, progress() as bar:
-            task = bar.add_task("convert", total=len(source))
-            for frame in source:
-                writer.write(frame)
-                n += 1
-                bar.advance(task)
+        try:
+            # Leaving this block with an error marks the sequence incomplete ("complete":
+            # false, the error recorded): `assetmap run` then refuses it.
+            with writer, progress() as bar:
+                task = bar.add_task("convert", total=len(source))
+                for frame in source:
+                    writer.write(frame)
+                    n += 1
+                    bar.advance(task)
+        except ValueError as e:
+            raise ValueError(f"{e}\n{self.out}: conversion stopped after {n} frames; the sequence is marked incomplete") from None
         console.print(f"wrote [bold]{n}[/] frames to [bold]{self.out}[/]")
         return 0
 

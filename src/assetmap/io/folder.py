@@ -29,7 +29,7 @@ import os
 import tempfile
 from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from PIL import Image
@@ -460,6 +460,7 @@ class FolderSource:
             raise ValueError(f"{path}: poses must be 'recorded' or 'ground_truth', got {poses!r}")
         self.path = path
         self.check_units = bool(check_units)
+        self.unit_check: DepthUnitCheck | None = None  # the latest iteration's check (its verdict)
         meta_path = path / "sequence.json"
         meta = read_json(meta_path, "sequence file")
         if not isinstance(meta, dict) or meta.get("schema") != SEQUENCE_SCHEMA:
@@ -475,7 +476,7 @@ class FolderSource:
         self.source = header.source
         self.metadata = dict(header.metadata)
         self.complete = header.complete
-        frames = list(header.frames)
+        frames = [_Listed(self._index(k, f), f, f"{meta_path}: frames[{k}]") for k, f in enumerate(header.frames)]
         if not self.complete:
             frames = self._recover(frames)
             if not allow_incomplete:
@@ -485,16 +486,15 @@ class FolderSource:
                     f"{len(frames)} frames were fully written. Pass allow_incomplete=True "
                     "(assetmap run --allow-incomplete) to read them, or write the sequence again"
                 )
-        self._check_order(frames, meta_path)
+        self._check_order(frames)
         self.floor_z = self._floor_z()
         self._gt_poses = load_gt_poses(path) if poses == "ground_truth" else None
-        indexed = [(self._index(k, f), f) for k, f in enumerate(frames)]
-        selected = indexed[::stride]
+        selected = frames[::stride]
         if max_frames is not None:
             selected = selected[:max_frames]
-        self._frames: list[tuple[int, FrameEntryModel]] = selected
+        self._frames: list[_Listed] = selected
         if self._gt_poses is not None:
-            last = indexed[-1][0] if indexed else -1
+            last = frames[-1].index if frames else -1
             if last >= len(self._gt_poses):
                 raise ValueError(f"{path / 'gt' / 'poses.json'}: {len(self._gt_poses)} poses, but sequence.json has frames up to index {last}")
 
@@ -502,24 +502,23 @@ class FolderSource:
     def _index(k: int, f: FrameEntryModel) -> int:
         return k if f.index is None else f.index
 
-    def _check_order(self, frames: list[FrameEntryModel], meta_path: Path) -> None:
+    @staticmethod
+    def _check_order(frames: list[_Listed]) -> None:
         """Indices and stamps strictly increasing, each image listed once (else refuse)."""
         seen: dict[str, int] = {}
         prev_index, prev_stamp = -1, -math.inf
-        for k, f in enumerate(frames):
-            index = self._index(k, f)
+        for index, f, where in frames:
             stamp = float(index) if f.stamp is None else f.stamp
             if index <= prev_index:
-                raise ValueError(f"{meta_path}: frames[{k}] has index {index}, not after the previous frame's {prev_index} "
+                raise ValueError(f"{where}: index {index} is not after the previous frame's {prev_index} "
                                  "(frames must be listed once each, in order)")
             if stamp <= prev_stamp:
-                raise ValueError(f"{meta_path}: frames[{k}] (index {index}) has stamp {stamp:.6f} s, not after the "
+                raise ValueError(f"{where}: stamp {stamp:.6f} s (index {index}) is not after the "
                                  f"previous frame's {prev_stamp:.6f} s")
             for rel in (f.rgb, f.depth) + ((f.instances,) if f.instances else ()):
                 key = os.path.normpath(rel)
                 if key in seen:
-                    raise ValueError(f"{meta_path}: frames[{k}] (index {index}) uses {rel!r}, already used by "
-                                     f"the frame of index {seen[key]}")
+                    raise ValueError(f"{where}: {rel!r} (index {index}) is already used by the frame of index {seen[key]}")
                 seen[key] = index
             prev_index, prev_stamp = index, stamp
 
@@ -529,13 +528,13 @@ class FolderSource:
             return float(floor)
         return 0.0 if self.source == "synthetic" else None
 
-    def _recover(self, frames: list[FrameEntryModel]) -> list[FrameEntryModel]:
+    def _recover(self, frames: list[_Listed]) -> list[_Listed]:
         """Frames of an interrupted writer: those listed and the journal's complete lines."""
         journal = self.path / JOURNAL
         if not journal.is_file():
             return frames
         recovered = list(frames)
-        known = {self._index(k, f) for k, f in enumerate(frames)}
+        known = {f.index for f in frames}
         lines = read_text(journal, "frame journal").splitlines()
         for lineno, line in enumerate(lines, 1):
             if not line.strip():
@@ -551,7 +550,7 @@ class FolderSource:
             model = validate(FrameEntryModel, entry, journal, line=lineno)
             index = model.index if model.index is not None else len(recovered)
             if index not in known:
-                recovered.append(model)
+                recovered.append(_Listed(index, model, f"{journal}:{lineno}"))
                 known.add(index)
         log.warning("%s: sequence was not closed; recovered %d frames from the journal", self.path, len(recovered))
         return recovered
@@ -567,23 +566,25 @@ class FolderSource:
         units = DepthUnitCheck(
             str(self.path), self.depth_scale, "per_metre",
             f"depth_scale in {self.path / 'sequence.json'} (now {self.depth_scale:g} units per metre)",
-            floor_z=self.floor_z,
+            floor_z=self.floor_z, poses=str(self.path / ("gt/poses.json" if self._gt_poses is not None else "sequence.json")),
+            intrinsics=str(self.path / "sequence.json"),
         ) if self.check_units else None
+        self.unit_check = units
         return checked((self[k] for k in range(len(self._frames))), units)
 
     def __getitem__(self, k: int) -> Frame:
         """The ``k``-th selected frame, read from disk."""
-        index, entry = self._frames[k]
-        where = f"{self.path}: frame {index}"
+        index, entry, listed = self._frames[k]
+        where = f"{listed} (frame {index})"
         rgb_path = self.path / entry.rgb
         depth_path = self.path / entry.depth
-        size = (self._intrinsics.width, self._intrinsics.height)
+        size = (self._intrinsics.width, self._intrinsics.height, f"intrinsics of {self.path / 'sequence.json'}")
         try:
             rgb = read_rgb_png(rgb_path, expected=size)
             depth = read_depth_png(depth_path, self.depth_scale, expected=size)
         except ValueError as e:
             raise ValueError(f"{where}: {e}") from None
-        check_depth_units(depth, f"{where}: {depth_path.name}",
+        check_depth_units(depth, f"{depth_path} ({where})",
                           fix=f"depth_scale in sequence.json (now {self.depth_scale:g} units per metre)")
         T = np.asarray(entry.T_world_cam, dtype=np.float64)
         if self._gt_poses is not None:
@@ -599,25 +600,36 @@ class FolderSource:
                 source=str(rgb_path),
             )
         except ValueError as e:
-            raise ValueError(f"{self.path / 'sequence.json'}: {e}") from None
+            raise ValueError(f"{listed}: {e}") from None
 
     def instance_mask(self, k: int) -> np.ndarray | None:
         """(H, W) uint16 ground-truth instance ids of the ``k``-th selected frame, or None."""
-        rel = self._frames[k][1].instances
-        if rel is None:
+        index, entry, listed = self._frames[k]
+        if entry.instances is None:
             return None
-        size = (self._intrinsics.width, self._intrinsics.height)
-        return read_uint16_png(self.path / rel, "instance mask", expected=size)
+        size = (self._intrinsics.width, self._intrinsics.height, f"intrinsics of {self.path / 'sequence.json'}")
+        try:
+            return read_uint16_png(self.path / entry.instances, "instance mask", expected=size)
+        except ValueError as e:
+            raise ValueError(f"{listed} (frame {index}): {e}") from None
 
     def gt_poses(self) -> np.ndarray | None:
         """(N, 4, 4) ground-truth poses of the selected frames, or None when not stored."""
         if not (self.path / "gt" / "poses.json").is_file():
             return None
         poses = load_gt_poses(self.path)
-        idx = [index for index, _ in self._frames]
+        idx = [f.index for f in self._frames]
         if max(idx, default=-1) >= len(poses):
             raise ValueError(f"{self.path}: gt/poses.json has {len(poses)} poses, frames go to {max(idx)}")
         return poses[idx]
+
+
+class _Listed(NamedTuple):
+    """A frame entry, its index and where it is listed (``sequence.json: frames[3]``, ``frames.jsonl:4``)."""
+
+    index: int
+    entry: FrameEntryModel
+    where: str
 
 
 def _integer(value: Any, minimum: int, name: str) -> int:

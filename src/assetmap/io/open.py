@@ -12,6 +12,7 @@ used by every reader so that they behave alike; the depth-unit checks are in
 from __future__ import annotations
 
 import logging
+import zlib
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -150,33 +151,70 @@ def select_indices(n: int, stride: int = 1, max_frames: int | None = None) -> li
     return idx if max_frames is None else idx[: int(max_frames)]
 
 
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def verify_png(data: bytes, where: str) -> None:
+    """Check a PNG's chunk structure and every chunk's CRC; ``ValueError`` naming ``where``.
+
+    PIL stops reading once it has the pixels and skips the CRCs of the image data, so
+    damaged bytes can decode into different pixels without an error; the CRCs catch them.
+    """
+    if not data.startswith(PNG_SIGNATURE):
+        raise ValueError(f"{where}: not a PNG file (bad signature)")
+    pos = len(PNG_SIGNATURE)
+    while True:
+        if pos + 12 > len(data):
+            raise ValueError(f"{where}: PNG ends without its IEND chunk (truncated?)")
+        n = int.from_bytes(data[pos : pos + 4], "big")
+        kind = data[pos + 4 : pos + 8]
+        end = pos + 12 + n
+        if end > len(data):
+            raise ValueError(f"{where}: PNG chunk {kind!r} at byte {pos} runs past the end of the file (truncated?)")
+        if zlib.crc32(data[pos + 4 : end - 4]) != int.from_bytes(data[end - 4 : end], "big"):
+            raise ValueError(f"{where}: PNG chunk {kind!r} at byte {pos} fails its CRC (corrupt file)")
+        if kind == b"IEND":
+            return
+        pos = end
+
+
 def open_image(path: Path, what: str, expected: tuple[int, int] | None = None) -> Any:
     """Decode an image file; ``ValueError`` naming the file for anything wrong with it.
 
-    The header is checked before the pixels are decoded: a side over ``MAX_IMAGE_SIDE``
-    or, when ``expected`` = (width, height) is given, any other size is refused
-    without allocating it.
+    A PNG's chunk CRCs are verified (``verify_png``). The header is checked before the
+    pixels are decoded: a side over ``MAX_IMAGE_SIDE`` or, when ``expected`` =
+    (width, height) is given, any other size is refused without allocating it (a third
+    item of ``expected`` says where the size comes from, for the message).
 
     Returns:
         The loaded ``PIL.Image.Image``.
     """
+    import io
+
     from PIL import Image
 
     path = Path(path)
     try:
-        img = Image.open(path)
+        data = path.read_bytes()
     except FileNotFoundError:
         raise ValueError(f"{path}: {what} image not found") from None
     except IsADirectoryError:
         raise ValueError(f"{path}: {what} image is a folder") from None
+    except OSError as e:
+        raise ValueError(f"{path}: cannot read {what} image ({e.strerror or e})") from None
+    if path.suffix.lower() == ".png" or data.startswith(PNG_SIGNATURE):
+        verify_png(data, str(path))
+    try:
+        img = Image.open(io.BytesIO(data))
     except (OSError, SyntaxError, ValueError, EOFError, Image.DecompressionBombError) as e:
         raise ValueError(f"{path}: cannot decode {what} image ({type(e).__name__}: {e})") from None
     try:
         w, h = img.size
         if max(w, h) > MAX_IMAGE_SIDE or min(w, h) < 1:
             raise ValueError(f"{path}: {what} image header says {w}x{h} pixels (corrupt?)")
-        if expected is not None and (w, h) != tuple(expected):
-            raise ValueError(f"{path}: {what} image is {w}x{h}, expected {expected[0]}x{expected[1]}")
+        if expected is not None and (w, h) != tuple(expected[:2]):
+            said = f" ({expected[2]})" if len(expected) > 2 else ""
+            raise ValueError(f"{path}: {what} image is {w}x{h}, expected {expected[0]}x{expected[1]}{said}")
         img.load()
     except ValueError as e:
         img.close()

@@ -22,6 +22,7 @@ whole.
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import struct
@@ -35,7 +36,13 @@ import numpy as np
 
 from assetmap.geometry.camera import CameraIntrinsics
 from assetmap.geometry.se3 import invert
-from assetmap.io.open import associate_stamps, interpolate_pose, select_indices
+from assetmap.io.open import (
+    PNG_SIGNATURE,
+    associate_stamps,
+    interpolate_pose,
+    select_indices,
+    verify_png,
+)
 from assetmap.io.schema import MAX_IMAGE_SIDE
 from assetmap.io.units import DepthUnitCheck, check_depth_units, checked
 from assetmap.types import Frame
@@ -84,14 +91,22 @@ def _bag_path(path: Path) -> Path:
     return path
 
 
+@functools.cache
+def _default_typestore() -> Any:
+    """The ROS 2 Humble types, for bags without embedded definitions (built once: it is
+    only read, never extended)."""
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS2_HUMBLE)
+
+
 def _open_reader(path: Path) -> Any:
     from rosbags.highlevel import AnyReader
-    from rosbags.typesys import Stores, get_typestore
 
     if path.is_file() and path.suffix not in (".bag", ".db3", ".mcap"):
         raise ValueError(f"{path}: not a bag file (expected .bag, .db3 or .mcap, or a ROS 2 bag folder)")
     with _bag_errors(path, "cannot read the bag (truncated or not a bag?)"):
-        reader = AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
+        reader = AnyReader([path], default_typestore=_default_typestore())
         try:
             reader.open()
         except BaseException:
@@ -299,6 +314,8 @@ def _decode_png_or_jpeg(data: bytes, where: str) -> np.ndarray:
 
     from PIL import Image
 
+    if data.startswith(PNG_SIGNATURE):
+        verify_png(data, where)
     try:
         with Image.open(io.BytesIO(data)) as img:
             w, h = img.size
@@ -508,6 +525,7 @@ class RosbagSource:
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"{self.path}: {name} must be a non-negative number of seconds, got {v!r}")
         self.check_units = bool(check_units)
+        self.unit_check: DepthUnitCheck | None = None  # the latest iteration's check (its verdict)
         if poses not in ("auto", "tf", "topic", "none"):
             raise ValueError(f"poses must be auto, tf, topic or none, got {poses!r}")
         if layout not in ("auto", "ros", "realsense"):
@@ -517,6 +535,10 @@ class RosbagSource:
         reader = _open_reader(self._bag)
         try:
             self._is2 = bool(reader.is2)
+            for c in reader.connections:
+                if not (isinstance(c.topic, str) and isinstance(c.msgtype, str)):
+                    raise ValueError(f"{self.path}: a connection has topic {c.topic!r} of type {c.msgtype!r}, "
+                                     "not names (corrupt bag metadata?)")
             topics = {c.topic: c.msgtype for c in reader.connections}
             self.topics = topics
             self._choose_topics(topics, rgb_topic, depth_topic, info_topic, depth_info_topic, pose_topic, poses, layout)
@@ -659,6 +681,7 @@ class RosbagSource:
             self.depth_scale = 0.001
         if not (math.isfinite(self.depth_scale) and self.depth_scale > 0):
             raise ValueError(f"{self.path}: depth_scale must be a positive number of metres per unit, got {self.depth_scale}")
+        self._intrinsics_given = intrinsics is not None
         if intrinsics is None:
             if self.info_topic in self._info_errors:
                 raise ValueError(self._info_errors[self.info_topic])
@@ -785,9 +808,13 @@ class RosbagSource:
         pending: dict[int, dict[str, np.ndarray]] = {}
         counts = {self.rgb_topic: 0, self.depth_topic: 0}
         reader = _open_reader(self._bag)
+        where = {"tf": "/tf", "topic": self.pose_topic, "none": "none (identity)"}.get(self.poses, self.poses)
         units = DepthUnitCheck(
-            str(self.path), self.depth_scale, "metres", f"depth_scale (now {self.depth_scale:g} m per unit)"
+            str(self.path), self.depth_scale, "metres", f"depth_scale (now {self.depth_scale:g} m per unit)",
+            poses=f"{self.path} {where}",
+            intrinsics=f"{self.path} {self.info_topic}" if self._intrinsics_given is False else "the intrinsics option",
         ) if self.check_units else None
+        self.unit_check = units
         try:
             with _bag_errors(self.path):
                 yield from checked(self._decode(reader, rgb_slot, depth_slot, pending, counts), units)

@@ -110,6 +110,7 @@ class ScanNetSource:
         self.depth_scale = float(depth_scale)
         self.fps = float(fps)
         self.check_units = bool(check_units)
+        self.unit_check: DepthUnitCheck | None = None  # the latest iteration's check (its verdict)
         self.floor_z = None  # the scan's own frame: z roughly up, floor height unknown
         numbered: dict[int, Path] = {}
         for d in self.path.glob("depth/*.png"):
@@ -120,6 +121,7 @@ class ScanNetSource:
         if not numbered:
             raise ValueError(f"{self.path / 'depth'}: no depth PNGs")
         depth_files = [numbered[i] for i in sorted(numbered)]
+        self._intrinsics_from = "the intrinsics option"
         self._intrinsics = intrinsics or self._load_intrinsics(depth_files[0])
         items = []
         self.n_invalid_pose = 0
@@ -144,6 +146,7 @@ class ScanNetSource:
         w, h = _image_size(first_depth, "depth")
         f_depth = self.path / "intrinsic" / "intrinsic_depth.txt"
         if f_depth.is_file():
+            self._intrinsics_from = str(f_depth)
             return intrinsics_from_matrix(read_matrix(f_depth), w, h, f_depth)
         f_color = self.path / "intrinsic" / "intrinsic_color.txt"
         if not f_color.is_file():
@@ -153,6 +156,7 @@ class ScanNetSource:
             raise ValueError(f"{self.path / 'color'}: no colour JPEGs")
         cw, ch = _image_size(firsts[0], "colour")
         M = read_matrix(f_color)
+        self._intrinsics_from = f"{f_color} scaled to {first_depth}'s size"
         sx, sy = w / cw, h / ch
         try:
             return CameraIntrinsics(w, h, M[0, 0] * sx, M[1, 1] * sy, (M[0, 2] + 0.5) * sx - 0.5, (M[1, 2] + 0.5) * sy - 0.5)
@@ -168,7 +172,10 @@ class ScanNetSource:
 
     def __iter__(self) -> Iterator[Frame]:
         fix = f"depth_scale (now {self.depth_scale:g} units per metre)"
-        units = DepthUnitCheck(str(self.path), self.depth_scale, "per_metre", fix) if self.check_units else None
+        units = DepthUnitCheck(str(self.path), self.depth_scale, "per_metre", fix,
+                               poses=lambda i: str(self._items[i][4]), intrinsics=self._intrinsics_from,
+                               ) if self.check_units else None
+        self.unit_check = units
         return checked(self._frames(fix), units)
 
     def _frames(self, fix: str) -> Iterator[Frame]:

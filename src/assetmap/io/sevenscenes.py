@@ -69,7 +69,9 @@ class SevenScenesSource:
         self.depth_scale = float(depth_scale)
         self.fps = float(fps)
         self.check_units = bool(check_units)
+        self.unit_check: DepthUnitCheck | None = None  # the latest iteration's check (its verdict)
         self.floor_z = None  # the KinectFusion world: not z-up
+        self._given_intrinsics = intrinsics is not None
         self._intrinsics = intrinsics or SEVENSCENES_INTRINSICS
         if any(self.path.glob("frame-*.color.png")):
             seq_dirs = [self.path]
@@ -109,7 +111,7 @@ class SevenScenesSource:
                 # Poses are written with ~6 digits: re-orthonormalise the rotation.
                 U, _, Vt = np.linalg.svd(R)
                 T[:3, :3] = U @ Vt
-                items.append((offset + number / self.fps, color, seq / f"{stem}.depth.png", T))
+                items.append((offset + number / self.fps, color, seq / f"{stem}.depth.png", T, pose_path))
             if numbered:
                 offset += (numbered[-1][0] + 1) / self.fps
         if not items:
@@ -128,13 +130,17 @@ class SevenScenesSource:
 
     def __iter__(self) -> Iterator[Frame]:
         fix = f"depth_scale (now {self.depth_scale:g} units per metre)"
-        units = DepthUnitCheck(str(self.path), self.depth_scale, "per_metre", fix) if self.check_units else None
+        units = DepthUnitCheck(str(self.path), self.depth_scale, "per_metre", fix,
+                               poses=lambda i: str(self._items[i][4]),
+                               intrinsics="the intrinsics option" if self._given_intrinsics else "the 7-Scenes default",
+                               ) if self.check_units else None
+        self.unit_check = units
         return checked(self._frames(fix), units)
 
     def _frames(self, fix: str) -> Iterator[Frame]:
         K = self._intrinsics
         size = (K.width, K.height)
-        for index, (stamp, color_path, depth_path, T) in enumerate(self._items):
+        for index, (stamp, color_path, depth_path, T, _pose_path) in enumerate(self._items):
             depth = read_depth_png(depth_path, 1.0 / self.depth_scale, invalid=65535, expected=size)
             rgb = read_rgb(color_path, expected=size)
             check_depth_units(depth, f"{depth_path} (frame {index})", fix=fix)

@@ -243,6 +243,7 @@ class TumSource:
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"{self.path}: {name} must be a non-negative number of seconds, got {v!r}")
         self.check_units = bool(check_units)
+        self.unit_check: DepthUnitCheck | None = None  # the latest iteration's check (its verdict)
         rgb, rgb_fixes = read_image_list(self.path / "rgb.txt")
         depth, depth_fixes = read_image_list(self.path / "depth.txt")
         *self._traj, traj_fixes = read_trajectory_checked(self.path / "groundtruth.txt")
@@ -266,7 +267,7 @@ class TumSource:
             if T is None:
                 self.n_without_pose += 1
                 continue
-            items.append((stamp, self.path / rgb[i][1], self.path / depth[j][1], T))
+            items.append((stamp, self.path / rgb[i][1], self.path / depth[j][1], T, (rgb[i][2], depth[j][2])))
         if self.n_unpaired or self.n_without_pose:
             log.info(
                 "%s: %d RGB images without depth within %.3f s, %d frames without a pose within %.3f s: skipped",
@@ -293,16 +294,20 @@ class TumSource:
                 where = f"depth_scale in {file}"
             from_file = CameraIntrinsics(model.width, model.height, model.fx, model.fy, model.cx, model.cy)
             if given is None:
+                self._intrinsics_from = str(file)
                 return from_file, scale, where
         if given is not None:
+            self._intrinsics_from = "the intrinsics option"
             return given, scale, where
         K = tum_intrinsics_for(self.path)
+        self._intrinsics_from = "the benchmark calibration for this sequence name"
         if K is None:
             log.warning(
                 "%s: no intrinsics.json and the name says no fr1/fr2/fr3; using the ROS default "
                 "fx=fy=525, cx=319.5, cy=239.5", self.path,
             )
             K = TUM_DEFAULT_INTRINSICS
+            self._intrinsics_from = "the ROS default"
         return K, scale, where
 
     @property
@@ -320,16 +325,21 @@ class TumSource:
     def __iter__(self) -> Iterator[Frame]:
         units = DepthUnitCheck(
             str(self.path), self.depth_scale, "per_metre", f"{self._scale_file} (now {self.depth_scale:g} units per metre)",
-            floor_z=self.floor_z,
+            floor_z=self.floor_z, poses=str(self.path / "groundtruth.txt"), intrinsics=self._intrinsics_from,
         ) if self.check_units else None
+        self.unit_check = units
         return checked(self._frames(), units)
 
     def _frames(self) -> Iterator[Frame]:
         K = self._intrinsics
-        size = (K.width, K.height)
-        for index, (stamp, rgb_path, depth_path, T) in enumerate(self._items):
-            rgb = read_rgb(rgb_path, expected=size)
-            depth = read_depth_png(depth_path, 1.0 / self.depth_scale, expected=size)
+        size = (K.width, K.height, f"intrinsics from {self._intrinsics_from}")
+        for index, (stamp, rgb_path, depth_path, T, lines) in enumerate(self._items):
+            try:
+                rgb = read_rgb(rgb_path, expected=size)
+                depth = read_depth_png(depth_path, 1.0 / self.depth_scale, expected=size)
+            except ValueError as e:
+                listed = f"{self.path / 'rgb.txt'}:{lines[0]}, {self.path / 'depth.txt'}:{lines[1]}"
+                raise ValueError(f"{e} (frame {index}, listed at {listed})") from None
             where = f"{depth_path} (frame {index})"
             check_depth_units(depth, where, fix=f"{self._scale_file} (now {self.depth_scale:g} units per metre)")
             yield Frame(index, stamp, rgb, depth, K, T, source=str(rgb_path))

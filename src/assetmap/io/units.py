@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from typing import Literal
 
 import numpy as np
@@ -100,6 +100,10 @@ class DepthUnitCheck:
             disables the floor cue.
         max_frames: frames examined at most; the check then stops undecided.
         min_baseline_m: camera travel between two keyframes of the motion cue, metres.
+        poses: where the poses come from, named in the error: a description
+            (``"groundtruth.txt"``), or a function from a frame index to its pose file.
+        intrinsics: where the intrinsics come from, named in the error (wrong intrinsics
+            or poses also make the depth disagree with the motion).
 
     Attributes:
         verdict: ``"pending"``, ``"ok"`` (a cue agreed with the scale) or
@@ -115,6 +119,8 @@ class DepthUnitCheck:
         floor_z: float | None = None,
         max_frames: int = 60,
         min_baseline_m: float = 0.1,
+        poses: str | Callable[[int], str] = "the recorded poses",
+        intrinsics: str = "",
     ) -> None:
         self.where = where
         self.scale = float(scale)
@@ -123,13 +129,17 @@ class DepthUnitCheck:
         self.floor_z = None if floor_z is None else float(floor_z)
         self.max_frames = int(max_frames)
         self.min_baseline_m = float(min_baseline_m)
+        self.poses = poses
+        self.intrinsics = intrinsics
         self.verdict = "pending"
         self.n_seen = 0
         self.floor_ratios: list[float] = []
         self.motion_scores = np.zeros(len(CORRECTIONS))
         self.n_pairs = 0
-        self._keyframes: list[tuple[np.ndarray, np.ndarray]] = []
+        self._keyframes: list[tuple[np.ndarray, np.ndarray, int]] = []
         self._medians: list[float] = []
+        self._motion_frames: set[int] = set()
+        self._floor_frames: list[int] = []
 
     def observe(self, frame: Frame) -> None:
         """Add one frame (in sequence order); raises ``ValueError`` once the scale is shown wrong."""
@@ -145,6 +155,7 @@ class DepthUnitCheck:
             r = floor_ratio(frame, self.floor_z)
             if r is not None:
                 self.floor_ratios.append(r)
+                self._floor_frames.append(frame.index)
         self._add_motion(frame)
         self._decide(frame)
         if self.verdict == "pending" and self.n_seen >= self.max_frames:
@@ -157,7 +168,7 @@ class DepthUnitCheck:
         c = frame.T_world_cam[:3, 3]
         if self._keyframes and np.linalg.norm(c - self._keyframes[-1][0][:3, 3]) < self.min_baseline_m:
             return
-        for T_prev, d_prev in self._keyframes[-2:]:
+        for T_prev, d_prev, i_prev in self._keyframes[-2:]:
             if np.linalg.norm(c - T_prev[:3, 3]) < self.min_baseline_m:
                 continue
             s, s_rot = motion_scores(d_prev, T_prev, frame.depth_m, frame.T_world_cam, frame.intrinsics)
@@ -166,7 +177,8 @@ class DepthUnitCheck:
             if gain.max() >= 0.1:
                 self.motion_scores += gain
                 self.n_pairs += 1
-        self._keyframes = [*self._keyframes[-1:], (frame.T_world_cam.copy(), frame.depth_m.copy())]
+                self._motion_frames |= {i_prev, frame.index}
+        self._keyframes = [*self._keyframes[-1:], (frame.T_world_cam.copy(), frame.depth_m.copy(), frame.index)]
 
     def _motion_estimate(self) -> tuple[float, bool, bool]:
         """(correction c*, decisive that the scale is wrong, vouches for the scale)."""
@@ -195,16 +207,26 @@ class DepthUnitCheck:
         r_floor, floor_wrong, floor_ok = self._floor_estimate()
         if (motion_wrong and not floor_ok) or (floor_wrong and not motion_ok):
             ratio = r_floor if floor_wrong else 1.0 / c
-            evidence = []
+            evidence, used = [], set()
             if motion_wrong:
                 evidence.append(f"the camera motion ({self.n_pairs} keyframe pairs agree best with depth x{c:.2f})")
+                used |= self._motion_frames
             if floor_wrong:
                 evidence.append(f"the camera height ({len(self.floor_ratios)} frames see the floor at "
                                 f"{r_floor:.2f}x the camera's height above it)")
-            raise ValueError(self._message(ratio, " and ".join(evidence), frame))
+                used |= set(self._floor_frames)
+            inputs = f"poses from {self._poses_of(used)}" + (f", intrinsics from {self.intrinsics}" if self.intrinsics else "")
+            raise ValueError(self._message(ratio, " and ".join(evidence), frame)
+                             + f" (or the poses or intrinsics are wrong: {inputs})")
         if (motion_ok and self.n_pairs >= 3) or (floor_ok and len(self.floor_ratios) >= 5):
             self.verdict = "ok"
             log.debug("%s: depth units agree with %s", self.where, "the motion" if motion_ok else "the floor")
+
+    def _poses_of(self, frames: set[int]) -> str:
+        if isinstance(self.poses, str):
+            return self.poses
+        shown = sorted(frames)[:8]
+        return ", ".join(self.poses(i) for i in shown) + (" ..." if len(frames) > len(shown) else "")
 
     def _message(self, ratio: float, evidence: str, frame: Frame) -> str:
         factor = 1.0 / ratio if ratio < 1 else ratio
@@ -266,22 +288,25 @@ def motion_scores(
     T_b_a = np.linalg.solve(T_world_b, T_world_a)
     R, t = T_b_a[:3, :3], T_b_a[:3, 3]
     rotated = (rays * z[:, None]) @ R.T
-    scores = [_agreement(c * rotated + t, c, depth_b, K) for c in CORRECTIONS]
-    return np.asarray(scores), _agreement(rotated, 1.0, depth_b, K)
+    P = CORRECTIONS[:, None, None] * rotated[None] + t  # (C, N, 3): every correction at once
+    scores = _agreement(P, CORRECTIONS[:, None], depth_b, K)
+    return scores, float(_agreement(rotated[None], np.ones((1, 1)), depth_b, K)[0])
 
 
-def _agreement(P: np.ndarray, c: float, depth_b: np.ndarray, K) -> float:
-    """Fraction of points ``P`` (B's camera frame) that meet B's depth times ``c``."""
-    ok = P[:, 2] > 0.05
+def _agreement(P: np.ndarray, c: np.ndarray, depth_b: np.ndarray, K) -> np.ndarray:
+    """(C,) fraction of the points ``P`` (C, N, 3) (B's camera frame) that meet B's depth
+    times ``c`` (C, 1)."""
+    z = P[..., 2]
+    ok = z > 0.05
     with np.errstate(divide="ignore", invalid="ignore"):
-        ub = np.rint(P[:, 0] / P[:, 2] * K.fx + K.cx)
-        vb = np.rint(P[:, 1] / P[:, 2] * K.fy + K.cy)
+        ub = np.rint(P[..., 0] / z * K.fx + K.cx)
+        vb = np.rint(P[..., 1] / z * K.fy + K.cy)
     ok &= (ub >= 0) & (ub < K.width) & (vb >= 0) & (vb < K.height)
-    db = np.zeros(len(P))
-    db[ok] = depth_b[vb[ok].astype(np.int64), ub[ok].astype(np.int64)] * c
-    ok &= db > 0
-    good = ok & (np.abs(P[:, 2] - db) < np.maximum(0.03 * P[:, 2], 0.02))
-    return float(good.sum() / len(P))
+    db = np.zeros(z.shape)
+    db[ok] = depth_b[vb[ok].astype(np.int64), ub[ok].astype(np.int64)]
+    db *= c
+    good = ok & (db > 0) & (np.abs(z - db) < np.maximum(0.03 * z, 0.02))
+    return good.sum(axis=1) / z.shape[1]
 
 
 def floor_ratio(frame: Frame, floor_z: float, max_tilt_deg: float = 10.0) -> float | None:
