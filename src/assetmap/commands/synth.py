@@ -14,20 +14,20 @@ class Synth:
 
     out: Path
     """Output sequence folder."""
-    scene: Literal["small_office", "hallway", "lounge"] = "small_office"
-    """Scene kind."""
+    scene: Literal["small_office", "hallway", "lounge", "unseen_office", "unseen_lounge", "unseen_suite"] = "small_office"
+    """Scene kind: the in-library split (small_office, hallway, lounge) or the unseen split (furniture not in the library)."""
     seed: int = 0
     """Seed of layout, trajectory and noise (same seed, same sequence)."""
     frames: int | None = None
-    """Number of frames (default: the scene's default trajectory, 130 / 380 / 340)."""
+    """Number of frames (default: the scene's default trajectory, 130 / 380 / 340; unseen 150 / 320 / 300)."""
     fps: float | None = None
     """Frame rate, Hz (ignored when --frames is given)."""
     clean: bool = False
     """Ideal sensor: no depth noise, holes, flying pixels, glass effects, RGB noise or odometry drift."""
     variant_fraction: float = 0.3
-    """Fraction of furniture that are unseen variants of library assets."""
+    """Fraction of furniture that are unseen variants of library assets (in-library scenes only)."""
     library_seed: int = 0
-    """Seed of the asset library the scene draws from (match the library you map with)."""
+    """Seed of the asset library the scene draws from (match the library you map with; in-library scenes only)."""
     width: int = 640
     """Image width, pixels."""
     height: int = 480
@@ -50,11 +50,14 @@ class Synth:
             raise ValueError(f"--fps must be positive, got {self.fps}")
         if not 0.0 <= self.variant_fraction <= 1.0:
             raise ValueError(f"--variant-fraction must be in [0, 1], got {self.variant_fraction}")
-        defaults = {"small_office": SceneConfig(), "hallway": SceneConfig(wall_height_m=2.6),
-                    "lounge": SceneConfig(wall_height_m=3.0)}[self.scene]
+        scene_config = None  # the unseen kinds draw their own rooms (UnseenConfig defaults)
+        if self.scene in ("small_office", "hallway", "lounge"):
+            defaults = {"small_office": SceneConfig(), "hallway": SceneConfig(wall_height_m=2.6),
+                        "lounge": SceneConfig(wall_height_m=3.0)}[self.scene]
+            scene_config = replace(defaults, variant_fraction=self.variant_fraction, library_seed=self.library_seed)
         config = SynthConfig(
             scene=self.scene, seed=self.seed,
-            scene_config=replace(defaults, variant_fraction=self.variant_fraction, library_seed=self.library_seed),
+            scene_config=scene_config,
             trajectory=TrajectoryConfig(fps=self.fps, frames=self.frames),
             sensor=SensorConfig.clean() if self.clean else SensorConfig(),
             width=self.width, height=self.height,
@@ -72,6 +75,8 @@ class Synth:
         table.add_row("frames", f"{result.n_frames} at {result.trajectory.fps:.2f} Hz")
         table.add_row("objects", ", ".join(f"{k} {v}" for k, v in result.scene.counts().items()))
         table.add_row("variants", str(result.scene.metadata["variants"]))
+        if "sources" in result.scene.metadata:
+            table.add_row("sources", ", ".join(f"{k} {v}" for k, v in result.scene.metadata["sources"].items()))
         table.add_row("ms / frame", ", ".join(f"{k} {v:.1f}" for k, v in result.timings_ms.items()))
         console.print(table)
         return 0

@@ -29,10 +29,11 @@ from shapely.ops import unary_union
 from assetmap.geometry.boxes import OrientedBox
 from assetmap.geometry.se3 import rot_z, transform_points, yaw_transform
 from assetmap.synth.render import CLASS_IDS, RenderMesh
+from assetmap.synth.splits import IN_LIBRARY, UNSEEN
 
 log = logging.getLogger(__name__)
 
-SCENE_KINDS = ("small_office", "hallway", "lounge")
+SCENE_KINDS = IN_LIBRARY
 EVAL_CATEGORIES = ("chair", "table", "door")
 
 
@@ -74,6 +75,8 @@ class PlacedObject:
         is_variant_of: library asset this object is a variant of, or None.
         mesh: the mesh in the object frame (per-face colours).
         glass: (F,) bool glass faces of the mesh.
+        source: where the model comes from, for scenes that say (``"heldout:<family>"``,
+            ``"cad:<source>/<name>"``, ``"clutter:<kind>"``); None in the built-in scenes.
     """
 
     id: int
@@ -87,6 +90,7 @@ class PlacedObject:
     is_variant_of: str | None
     mesh: trimesh.Trimesh = field(repr=False)
     glass: np.ndarray = field(repr=False)
+    source: str | None = None
 
     @property
     def footprint(self) -> Polygon:
@@ -111,6 +115,7 @@ class PlacedObject:
     def to_gt_dict(self) -> dict[str, Any]:
         """The object's entry of ``gt/objects.json``."""
         params = {k: v for k, v in self.params.items() if k != "glass_faces"}
+        extra = {} if self.source is None else {"source": self.source}
         return {
             "id": self.id,
             "category": self.category,
@@ -121,6 +126,7 @@ class PlacedObject:
             "params": params,
             "T_world_object": np.asarray(self.T_world_object).tolist(),
             "box": self.box.to_dict(),
+            **extra,
         }
 
 
@@ -226,6 +232,7 @@ class _Pick:
     params: dict[str, Any]
     mesh: trimesh.Trimesh
     glass: np.ndarray
+    source: str | None = None
 
     @property
     def extents(self) -> np.ndarray:
@@ -366,7 +373,7 @@ class _Layout:
         return PlacedObject(
             id=len(self.objects) + 1, category=pick.category, label=pick.label, family=pick.family,
             asset_id=pick.asset_id, params=pick.params, T_world_object=T, box=box,
-            is_variant_of=pick.variant_of, mesh=pick.mesh, glass=pick.glass,
+            is_variant_of=pick.variant_of, mesh=pick.mesh, glass=pick.glass, source=pick.source,
         )
 
     # -- walls
@@ -895,10 +902,15 @@ def _finish(layout: _Layout, name: str, seed: int, config: SceneConfig, rng: np.
 GENERATORS: dict[str, Callable[..., Scene]] = {"small_office": small_office, "hallway": hallway, "lounge": lounge}
 
 
-def make_scene(kind: str, seed: int, config: SceneConfig | None = None) -> Scene:
-    """Generate a scene of ``kind`` (one of ``SCENE_KINDS``) from ``seed``."""
+def make_scene(kind: str, seed: int, config: Any = None) -> Scene:
+    """Generate a scene of ``kind`` from ``seed``: one of ``SCENE_KINDS`` (``config``: a
+    ``SceneConfig``) or of the unseen split (``assetmap.synth.unseen``; ``config``: an ``UnseenConfig``)."""
+    if kind in UNSEEN:
+        from assetmap.synth.unseen import make_unseen_scene
+
+        return make_unseen_scene(kind, int(seed), config)
     if kind not in GENERATORS:
-        raise ValueError(f"unknown scene {kind!r}; choose one of {', '.join(SCENE_KINDS)}")
+        raise ValueError(f"unknown scene {kind!r}; choose one of {', '.join(SCENE_KINDS + UNSEEN)}")
     return GENERATORS[kind](int(seed), config)
 
 

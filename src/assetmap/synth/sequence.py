@@ -23,7 +23,9 @@ from assetmap.io.folder import FolderSequenceWriter, write_gt_objects
 from assetmap.synth.render import CLASS_IDS, RenderConfig, SceneRenderer
 from assetmap.synth.scenes import Scene, SceneConfig, make_scene
 from assetmap.synth.sensor import SensorConfig, SensorModel, odometry_poses
+from assetmap.synth.splits import split_of
 from assetmap.synth.trajectory import Trajectory, TrajectoryConfig, plan_trajectory
+from assetmap.synth.unseen import UnseenConfig
 from assetmap.types import Frame
 
 log = logging.getLogger(__name__)
@@ -34,11 +36,11 @@ class SynthConfig:
     """Everything that defines a synthetic sequence (saved as ``synth_config.json``)."""
 
     scene: str = "small_office"
-    """Scene kind: small_office, hallway or lounge."""
+    """Scene kind: small_office, hallway, lounge (in-library split) or unseen_office, unseen_lounge, unseen_suite."""
     seed: int = 0
     """Seed of the scene layout, trajectory and sensor noise."""
-    scene_config: SceneConfig | None = None
-    """Layout options (None: the scene kind's defaults)."""
+    scene_config: SceneConfig | UnseenConfig | None = None
+    """Layout options (None: the scene kind's defaults; an UnseenConfig for the unseen kinds)."""
     trajectory: TrajectoryConfig = field(default_factory=TrajectoryConfig)
     """Path and camera mount."""
     sensor: SensorConfig = field(default_factory=SensorConfig)
@@ -88,7 +90,7 @@ def synthesize(
     rng = np.random.default_rng([int(config.seed), 1234])
     T_odom = odometry_poses(traj.T_world_cam, config.sensor, rng)
     meta = {
-        "scene": scene.name, "seed": config.seed, "counts": scene.counts(),
+        "scene": scene.name, "seed": config.seed, "split": split_of(scene.name), "counts": scene.counts(),
         "class_ids": CLASS_IDS, "fps": traj.fps, "renderer": "open3d RaycastingScene",
         "sensor_clean": config.sensor == SensorConfig.clean(),
     }

@@ -23,11 +23,15 @@ from shapely import contains_xy
 
 from assetmap.geometry.se3 import wrap_angle
 from assetmap.synth.scenes import Scene
+from assetmap.synth.splits import UNSEEN
 
 log = logging.getLogger(__name__)
 
 # Default number of frames of a scene's trajectory (when no frame rate is given).
-TARGET_FRAMES = {"small_office": 130, "hallway": 380, "lounge": 340}
+TARGET_FRAMES = {"small_office": 130, "hallway": 380, "lounge": 340,
+                 "unseen_office": 150, "unseen_lounge": 320, "unseen_suite": 300}
+# Viewpoint distances in the unseen scenes: objects are also looked at from afar.
+UNSEEN_VIEW_DISTANCE_M = (1.2, 4.5)
 
 
 @dataclass
@@ -35,7 +39,7 @@ class TrajectoryConfig:
     """The robot's path and camera mount."""
 
     fps: float | None = None
-    """Frame rate, Hz; None picks the rate giving the scene's default frame count (130 small office, 380 hallway, 340 lounge)."""
+    """Frame rate, Hz; None picks the rate giving the scene's default frame count (130 small office, 380 hallway, 340 lounge; 150, 320, 300 for the unseen office, lounge, suite)."""
     frames: int | None = None
     """Exact number of frames (overrides fps)."""
     speed_mps: float = 0.5
@@ -50,8 +54,9 @@ class TrajectoryConfig:
     """Range the camera's upward pitch is drawn from, degrees."""
     robot_radius_m: float = 0.40
     """Clearance kept from walls and object footprints, metres."""
-    view_distance_m: tuple[float, float] = (1.1, 2.4)
-    """Distances at which viewpoints are sought in front of an object, metres."""
+    view_distance_m: tuple[float, float] | None = None
+    """Distances at which viewpoints are sought in front of an object, metres (None: 1.1-2.4 m, aiming at the
+    middle; in the unseen scenes 1.2-4.5 m, each object's aim drawn at random in the range)."""
     patrol_inset_m: float = 1.0
     """Distance from the walls of the patrol ring the path also follows, metres."""
     patrol_spacing_m: float = 3.0
@@ -207,7 +212,7 @@ def _viewpoints(scene: Scene, grid: _Grid, config: TrajectoryConfig, rng: np.ran
     order = sorted(scene.objects, key=lambda o: (o.category == "clutter", o.id))
     visibility = _Visibility(scene, float(np.mean(config.camera_height_m)), rng)
     views: list[tuple[int, np.ndarray, list[int]]] = []
-    lo, hi = config.view_distance_m
+    lo, hi = config.view_distance_m or (UNSEEN_VIEW_DISTANCE_M if scene.name in UNSEEN else (1.1, 2.4))
     for o in order:
         c = o.box.center[:2]
         if any(o.id in ids for _, _, ids in views):
@@ -215,7 +220,8 @@ def _viewpoints(scene: Scene, grid: _Grid, config: TrajectoryConfig, rng: np.ran
         d = np.linalg.norm(free_xy - c, axis=1)
         front = o.box.R_world_box[:2, 0]
         cosang = ((free_xy - c) @ front) / np.maximum(d, 1e-6)
-        target = 0.5 * (lo + hi) + 0.25 * max(o.box.size[:2].max() - 1.0, 0.0)
+        aim = float(rng.uniform(lo, hi)) if scene.name in UNSEEN else 0.5 * (lo + hi)
+        target = aim + 0.25 * max(o.box.size[:2].max() - 1.0, 0.0)
         score = np.abs(d - target) - 0.6 * cosang + rng.uniform(0, 0.05, len(d))
         score[(d < lo * 0.8) | (d > hi + 1.5)] = np.inf
         if not np.isfinite(score).any():
