@@ -1,7 +1,8 @@
-"""Settling with PyBullet: penetrations resolved, floating objects dropped, rest kept."""
+"""Settling on box-built furniture: resting, support, static objects, walls, colliders, plausibility."""
 
 from __future__ import annotations
 
+import json
 import logging
 
 import numpy as np
@@ -12,13 +13,15 @@ from assetmap.physics import (
     ColliderCache,
     DecompositionConfig,
     SettleConfig,
+    Status,
     plausibility,
+    rest_check,
     settle,
-    settle_report,
-    settle_with_reranking,
+    walls_to_structure,
 )
 from assetmap.physics import collision as collision_mod
 from assetmap.physics.scenes import box_asset, grid_scene, make_object, mesh_for_box_assets
+from assetmap.physics.solve import motion_metric
 from assetmap.types import SceneMap
 
 
@@ -52,35 +55,30 @@ def test_chair_sunk_into_floating_table_is_fixed(cfg, colliders, mesh_for):
     table = make_object(0, "box_table", 0.0, 0.0, 0.10)
     chair = make_object(1, "box_chair", 0.6 + 0.225 - 0.05, 0.0, 0.0)
     scene = SceneMap([table, chair])
-
-    report = settle_report(scene, settle(scene, mesh_for, cfg, colliders=colliders), mesh_for, cfg,
-                           colliders=colliders)
-    before, after = report["before"], report["after"]
-    assert before["max_penetration_m"] > 0.04
-    assert before["n_interpenetrating_pairs"] == 1
-    assert before["floating"][0]["id"] == 0 and before["floating"][0]["gap_m"] == pytest.approx(0.10, abs=0.01)
-
-    assert after["max_penetration_m"] < 0.005
-    assert after["n_interpenetrating_pairs"] == 0
-    assert after["n_floating"] == 0 and after["max_support_gap_m"] < 0.02
-    assert report["settle"]["at_rest"]
-    assert report["settle"]["max_speed_mps"] < 3.0  # fell 10 cm: ~1.4 m/s, no explosion
-
     result = settle(scene, mesh_for, cfg, colliders=colliders)
-    chair_after = result.scene_map.objects[1]
-    assert _tilt_deg(chair_after.T_world_object) < 1.0
-    assert 0.03 < result.motion(1).translation_m < 0.2
-    assert result.motion(0).translation_m == pytest.approx(0.10, abs=0.03)
-    # The box follows the settled pose.
-    assert chair_after.box.center == pytest.approx(
-        chair.box.center + chair_after.T_world_object[:3, 3] - chair.T_world_object[:3, 3], abs=2e-3)
-    assert chair_after.box.size == pytest.approx(chair.box.size, abs=2e-3)
-    assert result.scene_map.objects[0].box.center[2] == pytest.approx(0.38, abs=0.01)
-    assert result.scene_map.objects[0].provenance["physics"]["mass_kg"] > 1.0
+
+    before, after = result.before, result.after
+    assert before.max_penetration_m == pytest.approx(0.05, abs=0.002) and before.n_interpenetrating_pairs == 1
+    assert before.floating[0][0] == 0 and before.floating[0][1] == pytest.approx(0.10, abs=0.002)
+    assert after.max_penetration_m < 0.002 and after.n_interpenetrating_pairs == 0
+    assert after.n_floating == 0 and after.max_support_gap_m < 0.002
+    assert result.at_rest and result.rest.to_dict()["max_speed_mps"] < 0.2
+
+    table_after, chair_after = result.scene_map.objects
+    assert table_after.T_world_object[2, 3] == pytest.approx(0.0, abs=1e-6)  # dropped onto the floor
+    assert result.record(0).translation_m == pytest.approx(0.10, abs=0.01)
+    assert 0.02 < result.record(1).translation_m < 0.06 and result.record(1).rotation_deg < 1.0
+    assert _tilt_deg(chair_after.T_world_object) < 1e-6
+    # The boxes follow the settled poses exactly.
+    np.testing.assert_allclose(chair_after.box.center - chair.box.center,
+                               chair_after.T_world_object[:3, 3] - chair.T_world_object[:3, 3], atol=1e-9)
+    np.testing.assert_allclose(chair_after.box.size, chair.box.size)
+    assert table_after.provenance["physics"]["mass_kg"] > 1.0
+    assert table_after.provenance["physics"]["support"] == "floor"
     assert scene.objects[0].T_world_object[2, 3] == 0.10  # input untouched
 
 
-def test_scene_at_rest_stays_at_rest(cfg, colliders, mesh_for):
+def test_scene_at_rest_is_left_exactly_as_it_is(cfg, colliders, mesh_for):
     scene = SceneMap([
         make_object(0, "box_table", 0.0, 0.0, 0.0, 0.3),
         make_object(1, "box_chair", 1.2, 0.0, 0.0, np.pi),
@@ -88,116 +86,126 @@ def test_scene_at_rest_stays_at_rest(cfg, colliders, mesh_for):
         make_object(3, "box_monitor", 0.0, 0.1, 0.76, 0.3),
     ])
     result = settle(scene, mesh_for, cfg, colliders=colliders)
-    assert result.at_rest
-    for m in result.motions:
-        assert m.translation_m < 0.01, m
-        assert m.rotation_deg < 1.0, m
-    assert result.mean_displacement_m < 0.01
-    assert result.simulated_time_s < 1.0  # rest is detected early, not run to the limit
+    assert result.at_rest and result.mean_displacement_m == 0.0
+    for before, after in zip(scene.objects, result.scene_map.objects, strict=True):
+        np.testing.assert_array_equal(after.T_world_object, before.T_world_object)
+        assert after.box is before.box
+    assert [r.support for r in result.records] == ["floor", "floor", "floor", "object 0"]
+    assert result.rest.to_dict()["max_displacement_m"] < 0.005
 
 
-def test_interlocked_monitor_is_lifted_out_of_the_desk(cfg, colliders, mesh_for, caplog):
+def test_result_json_is_identical_across_runs_and_holds_no_wall_clock_times(cfg, colliders, mesh_for):
+    scene = grid_scene(12, np.random.default_rng(5))
+    a = settle(scene, mesh_for, cfg, colliders=colliders)
+    b = settle(scene, mesh_for, cfg, colliders=ColliderCache(cfg.cache_dir, cfg.decomposition))
+    text_a = json.dumps(a.to_dict(), sort_keys=True)
+    assert text_a == json.dumps(b.to_dict(), sort_keys=True)
+    assert json.dumps(a.scene_map.to_dict(), sort_keys=True) == json.dumps(b.scene_map.to_dict(), sort_keys=True)
+    assert json.dumps(a.report(), sort_keys=True) == json.dumps(b.report(), sort_keys=True)
+    for key in ("settle_s", "decomposition_s", "solve_s", "rest_check_s", "wall_time_s"):
+        assert key not in text_a and key not in json.dumps(a.scene_map.to_dict())
+    assert a.timings.settle_s > 0 and set(a.timings.to_dict()) >= {"settle_s", "decomposition_s", "rest_check_s"}
+    record = a.to_dict()["objects"][0]
+    assert {"status", "reason", "support", "translation_m", "rotation_deg", "before", "after"} <= set(record)
+
+
+def test_interlocked_monitor_is_lifted_out_of_the_desk(cfg, colliders, mesh_for):
     # The monitor's foot sits below the 4 cm desk top and its neck passes through it:
-    # pushing along the shallowest direction cannot separate them.
+    # no horizontal push separates them; the support step lifts it onto the top.
     scene = SceneMap([make_object(0, "box_table", 0.0, 0.0, 0.0), make_object(1, "box_monitor", 0.0, 0.0, 0.715)])
-    with caplog.at_level(logging.INFO, logger="assetmap.physics.pybullet_backend"):
-        result = settle(scene, mesh_for, cfg, colliders=colliders)
-    assert "lifted object 1" in caplog.text
-    after = plausibility(result.scene_map, mesh_for, cfg, colliders=colliders)
-    assert after["max_penetration_m"] < 0.005 and after["n_floating"] == 0
+    result = settle(scene, mesh_for, cfg, colliders=colliders)
+    assert result.before.max_penetration_m > 0.02  # EPA's shallowest way out: sideways, through the neck
+    assert result.record(1).support == "object 0"
     monitor = result.scene_map.objects[1].T_world_object
-    assert monitor[2, 3] == pytest.approx(0.76, abs=0.005)  # standing on the desk top
-    assert _tilt_deg(monitor) < 1.0
-    assert result.motion(0).translation_m < 0.02
+    assert monitor[2, 3] == pytest.approx(0.76, abs=0.002)
+    assert np.allclose(monitor[:2, 3], 0.0) and _tilt_deg(monitor) < 1e-6
+    assert result.record(0).translation_m == 0.0
+    assert result.after.max_penetration_m < 0.002 and result.after.n_floating == 0
 
 
-def test_upright_locks_roll_and_pitch(cfg, colliders, mesh_for):
+def test_rest_check_upright_lock(cfg, colliders, mesh_for):
     # A chair perched with half its footprint over a cabinet's edge: free, it tips over.
     scene = SceneMap([make_object(0, "box_cabinet", 0.0, 0.0, 0.0), make_object(1, "box_chair", 0.35, 0.0, 1.0)])
-    kept = settle(scene, mesh_for, cfg, colliders=colliders)
-    free = settle(scene, mesh_for, SettleConfig(cache_dir=cfg.cache_dir, decomposition=cfg.decomposition,
-                                                upright=False), colliders=colliders)
-    assert _tilt_deg(kept.scene_map.objects[1].T_world_object) < 1.0
-    assert _tilt_deg(free.scene_map.objects[1].T_world_object) > 10.0
+    kept = rest_check(scene, mesh_for, cfg, duration_s=1.0, colliders=colliders)
+    free = rest_check(scene, mesh_for, SettleConfig(cache_dir=cfg.cache_dir, decomposition=cfg.decomposition,
+                                                    upright=False), duration_s=1.0, colliders=colliders)
+    assert kept.rotation_deg[1] < 1.0
+    assert free.rotation_deg[1] > 10.0 and 1 in free.moved and not free.at_rest
 
 
-def test_static_door_stays_and_pushes_back(cfg, colliders, mesh_for):
-    door = make_object(0, "box_door", 0.0, 0.0, 0.02)
+def test_static_door_is_held_and_the_cabinet_leaves_it(cfg, colliders, mesh_for):
+    door = make_object(0, "box_door", 0.0, 0.0, 0.0)
     cabinet = make_object(1, "box_cabinet", 0.025 + 0.25 - 0.04, 0.0, 0.0)  # 4 cm into the door
     result = settle(SceneMap([door, cabinet]), mesh_for, cfg, colliders=colliders)
-    assert result.motion(0).static and result.motion(0).translation_m == 0.0
+    rec = result.record(0)
+    assert rec.static and rec.status == Status.HELD and rec.reason == "static category"
     np.testing.assert_array_equal(result.scene_map.objects[0].T_world_object, door.T_world_object)
-    assert result.motion(1).translation_m > 0.035
-    after = plausibility(result.scene_map, mesh_for, cfg, colliders=colliders)
-    assert after["max_penetration_m"] < 0.005
+    assert result.record(1).translation_m == pytest.approx(0.04, abs=0.003)
+    assert result.after.max_penetration_m < 0.002
 
 
-def test_walls_push_objects_out(cfg, colliders, mesh_for):
+def test_plain_box_structure_pushes_objects_out(cfg, colliders, mesh_for):
     wall = OrientedBox(np.array([-0.1, 0.0, 1.25]), np.array([0.2, 4.0, 2.5]), np.eye(3))  # face at x = 0
     cabinet = make_object(0, "box_cabinet", 0.25 - 0.05, 0.0, 0.0)  # back 5 cm inside the wall
-    before = plausibility(SceneMap([cabinet]), mesh_for, cfg, [wall], colliders=colliders)
-    assert before["max_structure_penetration_m"] == pytest.approx(0.05, abs=0.005)
     result = settle(SceneMap([cabinet]), mesh_for, cfg, [wall], colliders=colliders)
-    after = plausibility(result.scene_map, mesh_for, cfg, [wall], colliders=colliders)
-    assert after["max_structure_penetration_m"] < 0.005
-    assert result.scene_map.objects[0].T_world_object[0, 3] > 0.24
+    assert result.before.max_structure_penetration_m == pytest.approx(0.05, abs=0.002)
+    assert result.after.max_structure_penetration_m < 0.002
+    assert result.scene_map.objects[0].T_world_object[0, 3] == pytest.approx(0.25, abs=0.002)
+
+
+def test_walls_to_structure_orients_filters_and_validates():
+    walls = [
+        {"normal": [1.0, 0.0, 0.0], "offset": 0.0, "u_range": [-2.0, 2.0], "z_range": [0.0, 2.4], "n_observations": 9},
+        # A plane 0.3 m in front of the first, facing the same way (a desk's side).
+        {"normal": [1.0, 0.0, 0.0], "offset": 0.3, "u_range": [-1.0, 0.5], "z_range": [0.0, 0.7], "n_observations": 4},
+        # The far wall, its normal pointing out of the room; seen once.
+        {"normal": [1.0, 0.0, 0.0], "offset": 5.0, "u_range": [-2.0, 2.0], "z_range": [0.0, 2.4], "n_observations": 1},
+    ]
+    inside = np.array([[1.0, 0.0], [4.0, 1.0], [2.5, -1.0]])
+    boxes = walls_to_structure(walls, 0.0, 2.5, inside_xy=inside)
+    assert len(boxes) == 2  # the desk's side is in front of the first wall
+    near, far = boxes
+    np.testing.assert_allclose(near.inward, [1.0, 0.0, 0.0])
+    np.testing.assert_allclose(far.inward, [-1.0, 0.0, 0.0])  # flipped: the cameras were at x < 5
+    # Each box lies behind its plane, spans the wall's length and the given height.
+    np.testing.assert_allclose(near.box.center, [-0.05, 0.0, 1.25])
+    np.testing.assert_allclose(near.box.size, [0.1, 4.0, 2.5])
+    np.testing.assert_allclose(far.box.center, [5.05, 0.0, 1.25])
+    assert len(walls_to_structure(walls, 0.0, 2.5, inside_xy=inside, min_observations=2)) == 1
+    assert len(walls_to_structure(walls, 0.0, 2.5, inside_xy=inside, outermost=False)) == 3
+    with pytest.raises(ValueError, match="wall 0: normal"):
+        walls_to_structure([{"normal": [0, 0, 1], "offset": 0.0, "u_range": [0, 1], "z_range": [0, 1]}], 0.0, 2.5)
+    with pytest.raises(ValueError, match="wall 0: expected"):
+        walls_to_structure([{"normal": [1, 0, 0]}], 0.0, 2.5)
+    with pytest.raises(ValueError, match="inside_xy"):
+        walls_to_structure(walls, 0.0, 2.5, inside_xy=np.zeros((3, 3)))
 
 
 def test_scale_applies_to_collider_and_mass(cfg, colliders, mesh_for):
     small = make_object(0, "box_cabinet", 0.0, 0.0, 0.0)
     tall = make_object(1, "box_cabinet", 2.0, 0.0, 0.0, scale=(1.0, 1.0, 1.5))
     result = settle(SceneMap([small, tall]), mesh_for, cfg, colliders=colliders)
-    assert result.motion(1).translation_m < 0.01  # the scaled collider also stands on the floor
-    assert result.scene_map.objects[1].box.size[2] == pytest.approx(1.5, abs=0.01)
+    assert result.record(1).translation_m == 0.0  # the scaled collider also stands on the floor
+    assert result.scene_map.objects[1].box.size[2] == pytest.approx(1.5, abs=1e-6)
     m_small = result.scene_map.objects[0].provenance["physics"]["mass_kg"]
     m_tall = result.scene_map.objects[1].provenance["physics"]["mass_kg"]
     assert m_tall == pytest.approx(1.5 * m_small, rel=1e-6)
     assert m_small == pytest.approx(0.5 * 0.8 * 1.0 * cfg.density("storage"), rel=0.02)
 
 
-def _points_in_box(box: OrientedBox, n: int, rng: np.random.Generator) -> np.ndarray:
-    local = rng.uniform(-0.5, 0.5, size=(n, 3)) * box.size
-    return box.center + local @ box.R_world_box.T
-
-
-def test_objects_moving_into_free_space_are_reported(cfg, colliders, mesh_for):
+def test_motion_metric_follows_the_observed_surfaces():
+    # Points on a face whose normal is +x: sliding along y costs little, along x a lot.
     rng = np.random.default_rng(0)
-    # Registered 0.6 m up (e.g. onto the points of a shelf): it falls and leaves its points.
-    flier = make_object(0, "box_chair", 0.0, 0.0, 0.6)
-    grounded = make_object(1, "box_chair", 2.0, 0.0, 0.0)
-    points = {o.object_id: _points_in_box(o.box, 400, rng) for o in (flier, grounded)}
-    result = settle(SceneMap([flier, grounded]), mesh_for, cfg, object_points=points, colliders=colliders)
-    assert result.moved_to_free_space == [0]
-    assert result.motion(0).points_before == 400
-    assert result.motion(0).points_after < 200
-    assert result.motion(1).points_after == 400
-    assert result.scene_map.metadata["settle"]["moved_to_free_space"] == [0]
-    # One global cloud gives the same answer.
-    glob = settle(SceneMap([flier, grounded]), mesh_for, cfg, points_world=np.vstack(list(points.values())),
-                  colliders=colliders)
-    assert glob.moved_to_free_space == [0]
-
-
-def test_settle_with_reranking_replaces_and_settles_again(cfg, colliders, mesh_for):
-    rng = np.random.default_rng(1)
-    # The best-ranked candidate, a chair, was registered 0.6 m up onto the points of a
-    # tall cabinet; the next candidate of the cluster is that cabinet, standing on the floor.
-    flier = make_object(0, "box_chair", 0.0, 0.0, 0.6)
-    points = _points_in_box(flier.box, 500, rng)
-    cabinet_truth = make_object(0, "box_cabinet", 0.0, 0.0, 0.0, scale=(1.0, 1.0, 1.6))
-    scene = SceneMap([flier])
-    calls = []
-
-    def rerank(settled: SceneMap, ids: list[int]) -> SceneMap:
-        calls.append(ids)
-        return SceneMap([cabinet_truth if o.object_id in ids else o for o in settled.objects])
-
-    result = settle_with_reranking(scene, mesh_for, rerank, cfg, object_points={0: points}, colliders=colliders)
-    assert calls == [[0]]
-    assert result.rounds == 2
-    assert result.moved_to_free_space == []
-    assert result.scene_map.objects[0].asset_id == "box_cabinet"
-    assert [h["moved_to_free_space"] for h in result.history] == [[0], []]
+    points = np.column_stack([np.full(200, 0.25), rng.uniform(-0.4, 0.4, 200), rng.uniform(0.0, 1.0, 200)])
+    normals = np.tile([1.0, 0.0, 0.0], (200, 1))
+    verts = box_asset("box_cabinet").vertices
+    bare = motion_metric(10.0, verts, np.eye(4), 2.0)
+    seen = motion_metric(10.0, verts, np.eye(4), 2.0, points, normals, points_weight=0.05, n_observed=1000)
+    np.testing.assert_allclose(bare[:2, :2], 10.0 * np.eye(2))
+    assert seen[0, 0] == pytest.approx(10.0 + 0.05 * 1000, rel=1e-9)  # every point resists x
+    assert seen[1, 1] == pytest.approx(10.0, rel=1e-9)  # none resists y
+    assert seen[2, 2] > bare[2, 2]  # turning moves the face off its points too
+    assert bare[2, 2] == pytest.approx(10.0 * 2.0 * max((0.5**2 + 0.8**2) / 12, 0.25**2), rel=1e-6)
 
 
 def _l_block():
@@ -274,12 +282,13 @@ def test_plausibility_finds_floating_monitor_and_ignores_resting(cfg, colliders,
         make_object(2, "box_chair", 0.0, 1.0, 0.0),
     ])
     p = plausibility(scene, mesh_for, cfg, colliders=colliders)
-    assert [f["id"] for f in p["floating"]] == [1]
-    assert p["floating"][0]["gap_m"] == pytest.approx(0.05, abs=0.005)
-    assert p["n_interpenetrating_pairs"] == 0
-    import json
-
-    json.dumps(p)  # JSON-able
+    assert [k for k, _ in p.floating] == [1]
+    assert p.floating[0][1] == pytest.approx(0.05, abs=0.002)
+    assert p.per_object[1].support_gap_m == pytest.approx(0.05, abs=0.002)
+    assert p.per_object[0].support_gap_m < 1e-6 and p.n_interpenetrating_pairs == 0
+    d = p.to_dict()
+    json.dumps(d)
+    assert d["n_floating"] == 1 and d["floating"][0]["id"] == 1
 
 
 def test_bad_inputs_are_clear_errors(cfg, colliders, mesh_for):
@@ -290,17 +299,25 @@ def test_bad_inputs_are_clear_errors(cfg, colliders, mesh_for):
     ok = SceneMap([make_object(0, "box_table", 0.0, 0.0, 0.0)])
     with pytest.raises(ValueError, match=r"points_world: expected \(N, 3\)"):
         settle(ok, mesh_for, cfg, points_world=np.zeros((4, 2)), colliders=colliders)
+    with pytest.raises(ValueError, match=r"object_points\[0\]: expected \(N, 3\)"):
+        settle(ok, mesh_for, cfg, object_points={0: np.zeros((4, 2))}, colliders=colliders)
+    moved = SceneMap([make_object(0, "box_table", 0.0, 0.0, 0.05)])
+    with pytest.raises(ValueError, match=r"free_space for object 0: free_space must return \(256,\) bools"):
+        settle(moved, mesh_for, cfg, free_space=lambda p: np.zeros(3, bool), colliders=colliders)
     with pytest.raises(ValueError, match="unknown physics backend"):
         SettleConfig(backend="mujoco")
+    with pytest.raises(ValueError, match="max_translation_m"):
+        SettleConfig(max_translation_m=-1.0)
     with pytest.raises(ValueError, match="empty"):
         import trimesh
 
         ColliderCache().get("empty", trimesh.Trimesh())
 
 
-def test_fifty_object_scene_settles_plausibly(cfg, colliders, mesh_for):
+def test_fifty_object_scene_settles_plausibly_within_the_caps(cfg, colliders, mesh_for):
     scene = grid_scene(50, np.random.default_rng(3))
     result = settle(scene, mesh_for, cfg, colliders=colliders)
-    after = plausibility(result.scene_map, mesh_for, cfg, colliders=colliders)
-    assert result.at_rest
-    assert after["n_floating"] == 0 and after["max_penetration_m"] < 0.005
+    assert result.before.n_floating > 10
+    assert result.at_rest and not result.dropped
+    assert result.after.max_penetration_m < 0.01 and result.after.max_support_gap_m < 0.01
+    assert result.max_translation_m <= 0.15 and result.max_rotation_deg <= 10.0

@@ -2,59 +2,88 @@
 
 Typical use::
 
-    from assetmap.physics import SettleConfig, settle, plausibility
+    from assetmap.physics import SettleConfig, settle_with_reranking, walls_to_structure
 
-    result = settle(scene_map, library.mesh, SettleConfig(cache_dir=lib_root / ".collision"),
-                    object_points={o.object_id: slot_points[o.object_id] for o in scene_map.objects})
-    result.scene_map            # settled poses and boxes
-    result.moved_to_free_space  # ids for the reconciliation to re-rank
+    walls = walls_to_structure(scene_map.metadata["walls"], floor_z, 2.5, inside_xy=camera_xy)
+    result = settle_with_reranking(scene_map, library.mesh, rerank, SettleConfig(cache_dir=lib_root / ".collision"),
+                                   structure=walls, object_points=points_by_object_id)
+    result.scene_map            # settled poses and boxes; objects that could not be settled dropped
+    result.records              # per object: status, reason, support, translation_m, rotation_deg, ...
+    result.report()             # plausibility before / after (map.json's metadata["physics"])
+    result.timings.to_dict()    # wall-clock seconds (timings.json)
 """
 
 from __future__ import annotations
 
+from assetmap.physics.bodies import MeshFor, build_bodies, make_physics, object_box
 from assetmap.physics.collision import ColliderCache, ConvexParts, decompose, mesh_hash
 from assetmap.physics.config import DecompositionConfig, SettleConfig
-from assetmap.physics.plausibility import plausibility, settle_report
+from assetmap.physics.plausibility import (
+    ObjectPlausibility,
+    Plausibility,
+    plausibility,
+    settle_report,
+)
 from assetmap.physics.protocol import (
-    ContactReport,
+    FLOOR,
+    ClosestPoint,
+    ContactQueries,
     Physics,
     RigidBody,
     SimulationOutcome,
     Structure,
+    Wall,
+    structure_key,
 )
 from assetmap.physics.settle import (
-    MeshFor,
-    ObjectMotion,
+    FreeSpace,
+    ObjectRecord,
     Rerank,
+    RestCheck,
+    RoundRecord,
     SettleResult,
-    build_bodies,
-    make_physics,
-    object_box,
+    SettleTimings,
+    Status,
+    rest_check,
     settle,
     settle_with_reranking,
 )
+from assetmap.physics.walls import walls_to_structure
 
 __all__ = [
+    "FLOOR",
+    "ClosestPoint",
     "ColliderCache",
-    "ContactReport",
+    "ContactQueries",
     "ConvexParts",
     "DecompositionConfig",
+    "FreeSpace",
     "MeshFor",
-    "ObjectMotion",
+    "ObjectPlausibility",
+    "ObjectRecord",
     "Physics",
+    "Plausibility",
     "Rerank",
+    "RestCheck",
     "RigidBody",
+    "RoundRecord",
     "SettleConfig",
     "SettleResult",
+    "SettleTimings",
     "SimulationOutcome",
+    "Status",
     "Structure",
+    "Wall",
     "build_bodies",
     "decompose",
     "make_physics",
     "mesh_hash",
     "object_box",
     "plausibility",
+    "rest_check",
     "settle",
     "settle_report",
     "settle_with_reranking",
+    "structure_key",
+    "walls_to_structure",
 ]

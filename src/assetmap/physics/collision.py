@@ -255,6 +255,13 @@ class ColliderCache:
             cache_dir = tmp
         self.cache_dir = Path(cache_dir)
         self._memo: dict[str, ConvexParts] = {}
+        self._vertices: dict[str, np.ndarray] = {}
+
+    def vertices(self, parts: ConvexParts) -> np.ndarray:
+        """(V, 3) vertices of all convex parts of ``parts`` (asset frame, scale 1, metres)."""
+        if parts.key not in self._vertices:
+            self._vertices[parts.key] = np.vstack([h.vertices for h in _read_parts(parts.path)])
+        return self._vertices[parts.key]
 
     def get(self, asset_id: str, mesh: trimesh.Trimesh) -> ConvexParts:
         """The convex parts of ``mesh``, from memory, the disk cache or a new decomposition."""

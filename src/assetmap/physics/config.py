@@ -70,39 +70,88 @@ class DecompositionConfig:
 
 @dataclass
 class SettleConfig:
-    """Forward simulation of a map until its objects rest (the paper's "settling")."""
+    """Settling: a constrained correction of a map that is already nearly right.
+
+    Objects are de-penetrated by the smallest motion (horizontal, plus a small yaw),
+    dropped or lifted onto their support, and never moved more than the caps; anything
+    that would need more is not moved (re-ranked or dropped, with the reason). The
+    result is checked at rest by a forward simulation (see docs/physics.md).
+    """
 
     backend: str = "pybullet"
     """Physics engine; "pybullet" (DIRECT mode, CPU) is the only one built in."""
+    max_translation_m: float = 0.15
+    """Largest translation settling may give an object, metres."""
+    max_rotation_deg: float = 10.0
+    """Largest yaw change settling may give an object, degrees."""
+    penetration_tolerance_m: float = 0.002
+    """Contacts shallower than this are resting contact, not penetration, metres."""
+    max_penetration_m: float = 0.005
+    """A pair still deeper than this after de-penetration cannot be settled within the
+    caps: the object with less evidence is re-ranked or dropped, metres."""
+    max_sweeps: int = 60
+    """Sweeps over the penetrating pairs of the de-penetration (each pair re-measured)."""
+    yaw_stiffness: float = 2.0
+    """Cost of turning relative to sliding (multiplies each object's yaw inertia):
+    larger keeps headings, smaller lets contacts turn objects more."""
+    points_weight: float = 0.05
+    """Soft constraint of the observed points: each point holds the surface it lies on
+    like a spring of this many kg-equivalent (against the object's mass), so a
+    well-observed object yields less than a poorly observed one, and least across its
+    observed surfaces."""
+    yield_ratio: float = 2.0
+    """Of two objects in contact, one with this many times the other's evidence
+    (confidence x observed points) does not move unless the other cannot."""
+    max_points: int = 400
+    """Observed points per object used for the soft constraint (evenly subsampled)."""
+    duplicate_overlap: float = 0.5
+    """Two objects of one category whose boxes share this fraction of the smaller box
+    are duplicates: the one with less evidence is dropped before settling."""
+    support_overlap: float = 0.3
+    """An object rests on another when that one's top is within the translation cap of
+    its bottom and covers at least this fraction of its footprint (else: the floor)."""
+    free_space_tolerance: float = 0.1
+    """A move is refused when it puts this much more of the object's surface (fraction
+    of its samples) into observed free space (with ``free_space`` given)."""
+    surface_samples: int = 256
+    """Surface samples per object for the free-space test."""
+    room_tolerance: float = 0.02
+    """A move is refused when it puts this much more of the object's footprint (fraction
+    of its area) outside the observed room (with ``room`` given)."""
+    points_fit_m: float = 0.03
+    """An observed point is explained by an object when it lies this close to its surface, metres."""
+    points_kept: float = 0.9
+    """A move is refused when the fraction of the object's observed points it explains
+    falls below this times the fraction before (the observed points as a constraint)."""
+    wall_points_behind: float = 0.05
+    """A wall is ignored for an object when more than this fraction of the object's
+    observed points lie ``points_fit_m`` or more behind it: the camera saw through the
+    wall there, so the wall estimate is wrong, not the object."""
+    fit_samples: int = 3000
+    """Surface samples per asset for measuring how well an object explains its points."""
+    drop_unresolved: bool = True
+    """Drop objects that cannot be settled within the caps (after re-ranking found no
+    better candidate); False keeps them at their pre-settling pose."""
+    rest_check_s: float = 0.5
+    """Simulated seconds of the rest check of the settled scene (0 = no check)."""
+    rest_tolerance_m: float = 0.01
+    """The rest check fails for an object that moves more than this, metres..."""
+    rest_tolerance_deg: float = 2.0
+    """...or turns more than this, degrees."""
+    explosion_speed_mps: float = 1.0
+    """An object faster than this in the rest check exploded (a 1 cm drop reaches 0.44 m/s)."""
     time_step_s: float = 1.0 / 240.0
-    """Fixed simulation step, seconds."""
-    max_time_s: float = 3.0
-    """Simulated time limit of the gravity phase, seconds."""
-    depenetration_max_time_s: float = 0.5
-    """Simulated time limit of the gravity-free de-penetration phase, seconds."""
-    depenetration_tolerance_m: float = 0.002
-    """De-penetration ends once no contact is deeper than this, metres."""
+    """Fixed simulation step of the rest check, seconds."""
     solver_iterations: int = 50
-    """Contact solver iterations per step (PyBullet's default; fewer is faster and softer)."""
-    max_lift_m: float = 0.15
-    """An object still interlocked after de-penetration (a monitor's stand through a
-    desk top) is lifted out of its support by up to this much, metres."""
-    max_speed_mps: float = 5.0
-    """Speeds are clamped to this (m/s): a guard against explosions, logged when used."""
-    rest_linear_mps: float = 0.02
-    """An object rests when its speed stays below this, m/s..."""
-    rest_angular_radps: float = 0.1
-    """...and its angular speed below this, rad/s."""
-    rest_window_s: float = 0.1
-    """For this long (simulated seconds), checked for all objects at once."""
+    """Contact solver iterations per simulation step (PyBullet's default)."""
     upright: bool = True
-    """Keep yaw-only objects upright (roll and pitch locked; yaw and translation free)."""
+    """Keep yaw-only objects upright in the rest check (roll and pitch locked)."""
     densities_kg_m3: dict[str, float] = field(default_factory=_default_densities)
     """Density of the convex collider volume per category, kg/m^3 ("other" for unknown)."""
     min_mass_kg: float = 0.2
     """Lower bound on an object's mass, kg."""
     static_categories: tuple[str, ...] = ("door",)
-    """Categories that never move (doors sit in walls)."""
+    """Categories that are held where they are (doors sit in walls)."""
     friction: float = 0.8
     """Lateral friction coefficient of objects, floor and structure."""
     restitution: float = 0.0
@@ -113,21 +162,22 @@ class SettleConfig:
     """Angular velocity damping of dynamic objects."""
     floor_z: float = 0.0
     """Height of the floor plane, metres (world z)."""
-    free_space_threshold: float = 0.5
-    """An object moved into free space when the fraction of its observed points still
-    inside its (padded) box drops below this times the fraction before settling."""
-    free_space_margin_m: float = 0.03
-    """Padding of the object's box when counting observed points inside it, metres."""
     cache_dir: Path | None = None
     """Where convex decompositions are cached (e.g. ``<library>/.collision``); None = per call."""
     decomposition: DecompositionConfig = field(default_factory=DecompositionConfig)
     """Convex decomposition settings of the colliders."""
 
     def __post_init__(self) -> None:
-        if self.time_step_s <= 0 or self.max_time_s <= 0:
-            raise ValueError("SettleConfig: time_step_s and max_time_s must be positive")
         if self.backend != "pybullet":
             raise ValueError(f"SettleConfig: unknown physics backend {self.backend!r} (known: 'pybullet')")
+        if self.max_translation_m < 0 or self.max_rotation_deg < 0:
+            raise ValueError("SettleConfig: max_translation_m and max_rotation_deg must be >= 0")
+        if self.time_step_s <= 0 or self.rest_check_s < 0:
+            raise ValueError("SettleConfig: time_step_s must be positive and rest_check_s >= 0")
+        if self.penetration_tolerance_m < 0 or self.max_sweeps < 1:
+            raise ValueError("SettleConfig: penetration_tolerance_m must be >= 0 and max_sweeps >= 1")
+        if self.yaw_stiffness <= 0 or self.points_weight < 0:
+            raise ValueError("SettleConfig: yaw_stiffness must be positive and points_weight >= 0")
         if any(d <= 0 for d in self.densities_kg_m3.values()):
             raise ValueError("SettleConfig: densities must be positive")
         if self.cache_dir is not None:

@@ -1,22 +1,20 @@
-"""PyBullet backend: DIRECT mode (no GUI), one physics client per call, always closed.
+"""PyBullet backend: DIRECT mode (no GUI), one physics client per scene, always closed.
 
-Settling runs in two phases:
+Three uses (see :class:`~assetmap.physics.protocol.Physics`):
 
-1. **De-penetration** with gravity off: every step the contact solver pushes
-   interpenetrating bodies apart (split impulse: the push moves positions without
-   adding momentum) and all velocities are zeroed afterwards, so deep initial overlaps
-   (a chair registered 5 cm into a table) separate quasi-statically instead of
-   exploding. It ends when no contact is deeper than ``depenetration_tolerance_m``.
-   Pairs still interlocked after it (a monitor's stand pushed through a desk top, which
-   the minimal-translation push cannot undo) are separated by lifting the upper body
-   (higher bottom, else the lighter one) by up to ``max_lift_m``.
-2. **Gravity** until every dynamic body has stayed below the rest thresholds for
-   ``rest_window_s``, or ``max_time_s``.
-
-Upright objects have their roll and pitch inertia raised a thousandfold over the largest
-principal inertia, and any roll/pitch rate or tilt left over is removed at every rest
-check: gravity and contacts still translate and yaw them, but cannot tip them over
-(the paper's yaw-only placement). Speeds above ``max_speed_mps`` are clamped.
+- **Contact queries** (:meth:`PyBulletPhysics.queries`): bodies are placed and moved
+  with ``resetBasePositionAndOrientation`` and measured pairwise with
+  ``getClosestPoints`` (GJK/EPA on the convex parts: penetration depth and normal).
+  Nothing is stepped. PyBullet inflates convex-hull mesh shapes by a collision margin of
+  1 mm (measured: two touching hulls report -2 mm, a hull on the floor plane -1 mm);
+  distances are reported with it removed, so 0 means touching.
+- **Forward simulation** (:meth:`PyBulletPhysics.simulate`), the rest check: gravity
+  from the given poses for a fixed time with PyBullet's own contact settings (split
+  impulse only for shallow contacts, as in any engine), so a scene with deep overlaps
+  explodes and shows it in its speeds. Upright objects have their roll and pitch
+  inertia raised a thousandfold over the largest principal inertia, and any roll/pitch
+  rate or tilt left over is removed every 1/60 s: gravity and contacts still translate
+  and yaw them, but cannot tip them over (the paper's yaw-only placement).
 """
 
 from __future__ import annotations
@@ -30,19 +28,26 @@ import numpy as np
 import trimesh
 
 from assetmap.geometry.boxes import OrientedBox
-from assetmap.geometry.se3 import from_quat_wxyz, invert, make_transform, quat_wxyz
+from assetmap.geometry.se3 import invert, make_transform
 from assetmap.physics.config import SettleConfig
-from assetmap.physics.protocol import ContactReport, RigidBody, SimulationOutcome, Structure
+from assetmap.physics.protocol import (
+    FLOOR,
+    BodyKey,
+    ClosestPoint,
+    RigidBody,
+    SimulationOutcome,
+    Structure,
+    Wall,
+)
 
 log = logging.getLogger(__name__)
 
-__all__ = ["PyBulletPhysics", "is_available"]
+__all__ = ["PyBulletPhysics", "PyBulletQueries", "is_available"]
 
 _UPRIGHT_INERTIA_FACTOR = 1e3
-_SUPPORT_QUERY_M = 0.5
-_SUPPORT_NORMAL_Z = 0.5
 _CHECK_EVERY_S = 1.0 / 60.0
-_STALL_STEPS = 15
+#: PyBullet's collision margin of convex-hull mesh shapes, metres (boxes and planes: 0).
+_HULL_MARGIN_M = 0.001
 
 
 def is_available() -> bool:
@@ -55,18 +60,43 @@ def is_available() -> bool:
 
 
 def _xyzw(R: np.ndarray) -> list[float]:
-    w, x, y, z = quat_wxyz(R)
-    return [float(x), float(y), float(z), float(w)]
+    """PyBullet's (x, y, z, w) quaternion of a rotation matrix (Shepperd's method: this
+    runs for every pose set, where scipy's Rotation costs ~0.2 ms a call)."""
+    m00, m01, m02 = float(R[0, 0]), float(R[0, 1]), float(R[0, 2])
+    m10, m11, m12 = float(R[1, 0]), float(R[1, 1]), float(R[1, 2])
+    m20, m21, m22 = float(R[2, 0]), float(R[2, 1]), float(R[2, 2])
+    tr = m00 + m11 + m22
+    if tr > 0:
+        s = math.sqrt(tr + 1.0) * 2
+        q = [(m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s, 0.25 * s]
+    elif m00 > m11 and m00 > m22:
+        s = math.sqrt(1.0 + m00 - m11 - m22) * 2
+        q = [0.25 * s, (m01 + m10) / s, (m02 + m20) / s, (m21 - m12) / s]
+    elif m11 > m22:
+        s = math.sqrt(1.0 + m11 - m00 - m22) * 2
+        q = [(m01 + m10) / s, 0.25 * s, (m12 + m21) / s, (m02 - m20) / s]
+    else:
+        s = math.sqrt(1.0 + m22 - m00 - m11) * 2
+        q = [(m02 + m20) / s, (m12 + m21) / s, 0.25 * s, (m10 - m01) / s]
+    n = math.sqrt(sum(c * c for c in q))
+    return [c / n for c in q]
 
 
 class _World:
-    """A PyBullet DIRECT client holding the floor, the structure and the bodies."""
+    """A PyBullet DIRECT client holding the floor, the structure and the bodies.
 
-    def __init__(self, cfg: SettleConfig, bodies: Sequence[RigidBody], structure: Sequence[Structure]):
+    With ``dynamics`` the bodies get their masses, centres of mass at their colliders'
+    centroids, friction and damping (for simulating); without, every body is a fixed
+    query shape whose base frame is the asset frame.
+    """
+
+    def __init__(self, cfg: SettleConfig, bodies: Sequence[RigidBody], structure: Sequence[Structure],
+                 dynamics: bool):
         import pybullet as p
 
         self.p = p
         self.cfg = cfg
+        self.dynamics = dynamics
         self.cid = p.connect(p.DIRECT)
         try:
             self._build(bodies, structure)
@@ -87,15 +117,16 @@ class _World:
 
     def _build(self, bodies: Sequence[RigidBody], structure: Sequence[Structure]) -> None:
         p, cid, cfg = self.p, self.cid, self.cfg
-        p.setPhysicsEngineParameter(
-            fixedTimeStep=cfg.time_step_s, numSolverIterations=cfg.solver_iterations, deterministicOverlappingPairs=1,
-            useSplitImpulse=1, splitImpulsePenetrationThreshold=0.0, physicsClientId=cid,
-        )
+        p.setPhysicsEngineParameter(fixedTimeStep=cfg.time_step_s, numSolverIterations=cfg.solver_iterations,
+                                    deterministicOverlappingPairs=1, physicsClientId=cid)
         plane = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=cid)
         self.floor = p.createMultiBody(0.0, plane, basePosition=[0, 0, cfg.floor_z], physicsClientId=cid)
+        self.margin: dict[int, float] = {self.floor: 0.0}
         self.structure_ids: list[int] = []
         for k, s in enumerate(structure):
-            self.structure_ids.append(self._add_structure(k, s))
+            uid, margin = self._add_structure(k, s)
+            self.structure_ids.append(uid)
+            self.margin[uid] = margin
         for uid in [self.floor, *self.structure_ids]:
             p.changeDynamics(uid, -1, lateralFriction=cfg.friction, restitution=cfg.restitution, physicsClientId=cid)
 
@@ -104,21 +135,25 @@ class _World:
         self.T_com_object: dict[int, np.ndarray] = {}
         self.dynamic: list[int] = []
         for b in bodies:
+            if b.key in self.uid:
+                raise ValueError(f"two bodies with key {b.key}")
             skey = (str(b.parts.path), tuple(np.round(b.scale, 9)))
             if skey not in shapes:
                 shapes[skey] = p.createCollisionShape(
                     p.GEOM_MESH, fileName=str(b.parts.path), meshScale=[float(s) for s in b.scale],
                     physicsClientId=cid)
-            com_object = b.parts.centroid * b.scale
+            com_object = b.parts.centroid * b.scale if self.dynamics else np.zeros(3)
+            moving = self.dynamics and not b.static
             T = b.T_world_object
             uid = p.createMultiBody(
-                baseMass=0.0 if b.static else float(b.mass_kg), baseCollisionShapeIndex=shapes[skey],
+                baseMass=float(b.mass_kg) if moving else 0.0, baseCollisionShapeIndex=shapes[skey],
                 basePosition=T[:3, 3].tolist(), baseOrientation=_xyzw(T[:3, :3]),
                 baseInertialFramePosition=com_object.tolist(), physicsClientId=cid)
+            self.margin[uid] = _HULL_MARGIN_M
             p.changeDynamics(uid, -1, lateralFriction=cfg.friction, restitution=cfg.restitution,
                              linearDamping=cfg.linear_damping, angularDamping=cfg.angular_damping,
                              physicsClientId=cid)
-            if not b.static:
+            if moving:
                 if b.upright:
                     inertia = np.asarray(p.getDynamicsInfo(uid, -1, physicsClientId=cid)[2])
                     locked = float(inertia.max() * _UPRIGHT_INERTIA_FACTOR)
@@ -131,125 +166,98 @@ class _World:
             self.T_com_object[b.key] = invert(make_transform(t=com_object))
         self.key_of = {u: k for k, u in self.uid.items()}
 
-    def _add_structure(self, k: int, s: Structure) -> int:
+    def _add_structure(self, k: int, s: Structure) -> tuple[int, float]:
         p, cid = self.p, self.cid
+        if isinstance(s, Wall):
+            s = s.box
         if isinstance(s, OrientedBox):
             shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=(s.size / 2).tolist(), physicsClientId=cid)
             return p.createMultiBody(0.0, shape, basePosition=s.center.tolist(),
-                                     baseOrientation=_xyzw(s.R_world_box), physicsClientId=cid)
+                                     baseOrientation=_xyzw(s.R_world_box), physicsClientId=cid), 0.0
         if isinstance(s, trimesh.Trimesh):
             shape = p.createCollisionShape(
                 p.GEOM_MESH, vertices=np.asarray(s.vertices, dtype=np.float64).tolist(),
                 indices=np.asarray(s.faces, dtype=np.int32).reshape(-1).tolist(),
                 flags=p.GEOM_FORCE_CONCAVE_TRIMESH, physicsClientId=cid)
-            return p.createMultiBody(0.0, shape, physicsClientId=cid)
-        raise ValueError(f"structure[{k}]: expected an OrientedBox or a trimesh.Trimesh, got {type(s).__name__}")
+            return p.createMultiBody(0.0, shape, physicsClientId=cid), 0.0
+        raise ValueError(f"structure[{k}]: expected an OrientedBox, a Wall or a trimesh.Trimesh, "
+                         f"got {type(s).__name__}")
 
     # -- state -----------------------------------------------------------------
 
+    def resolve(self, key: BodyKey) -> int:
+        """PyBullet body id of a :data:`BodyKey`."""
+        if key == FLOOR:
+            return self.floor
+        if isinstance(key, str) and key.startswith("structure:"):
+            k = int(key.split(":", 1)[1])
+            if not 0 <= k < len(self.structure_ids):
+                raise KeyError(key)
+            return self.structure_ids[k]
+        return self.uid[int(key)]
+
     def pose(self, key: int) -> np.ndarray:
         """(4, 4) asset-to-world pose of a body (PyBullet reports its inertial frame)."""
-        pos, (x, y, z, w) = self.p.getBasePositionAndOrientation(self.uid[key], physicsClientId=self.cid)
-        T_world_com = make_transform(from_quat_wxyz([w, x, y, z]), pos)
-        return T_world_com @ self.T_com_object[key]
+        pos, orn = self.p.getBasePositionAndOrientation(self.uid[key], physicsClientId=self.cid)
+        R = np.asarray(self.p.getMatrixFromQuaternion(orn), dtype=np.float64).reshape(3, 3)
+        return make_transform(R, pos) @ self.T_com_object[key]
 
-    def deepest_contact(self) -> float:
-        """Deepest current contact penetration, metres (0 when none)."""
-        pts = self.p.getContactPoints(physicsClientId=self.cid)
-        return max([0.0, *(-c[8] for c in pts)])
+    def set_pose(self, key: int, T_world_object: np.ndarray) -> None:
+        T_world_com = T_world_object @ invert(self.T_com_object[key])
+        self.p.resetBasePositionAndOrientation(self.uid[key], T_world_com[:3, 3].tolist(),
+                                               _xyzw(T_world_com[:3, :3]), physicsClientId=self.cid)
 
-    def lift_interlocked(self, tolerance_m: float, max_lift_m: float, step_m: float = 0.005) -> int:
-        """Lift the upper body of every pair still penetrating deeper than ``tolerance_m``.
+    def closest_points(self, ua: int, ub: int, max_distance_m: float) -> list[ClosestPoint]:
+        """Closest points of two PyBullet bodies with the margins removed."""
+        ma, mb = self.margin.get(ua, 0.0), self.margin.get(ub, 0.0)
+        out = []
+        for c in self.p.getClosestPoints(ua, ub, max_distance_m + ma + mb, physicsClientId=self.cid):
+            n = np.asarray(c[7], dtype=np.float64)
+            out.append(ClosestPoint(float(c[8]) + ma + mb, n, np.asarray(c[5], dtype=np.float64) + n * ma,
+                                    np.asarray(c[6], dtype=np.float64) - n * mb))
+        return out
 
-        The body with the higher bottom (ties: the lighter one) rises in ``step_m``
-        increments until the pair is clear or it rose ``max_lift_m`` (then it goes back).
-        Returns the number of bodies lifted.
-        """
+    def enforce(self, upright: set[int], tilt_tol_rad: float = 3e-3) -> dict[int, float]:
+        """Remove roll/pitch motion and tilt of upright bodies; return each body's speed (m/s)."""
         p, cid = self.p, self.cid
-        dynamic = set(self.dynamic)
-        pairs = {}
-        for c in p.getContactPoints(physicsClientId=cid):
-            a, b, d = c[1], c[2], c[8]
-            if d < -tolerance_m and (a in dynamic or b in dynamic) and a != b:
-                pairs[(min(a, b), max(a, b))] = min(d, pairs.get((min(a, b), max(a, b)), 0.0))
-        lifted = 0
-        for a, b in sorted(pairs, key=lambda ab: pairs[ab]):
-            if a == self.floor or b == self.floor or a in self.structure_ids or b in self.structure_ids:
-                continue
-            upper = self._upper(a, b, dynamic)
-            other = b if upper == a else a
-            pos, orn = p.getBasePositionAndOrientation(upper, physicsClientId=cid)
-            rise = step_m
-            while rise <= max_lift_m + 1e-9:
-                p.resetBasePositionAndOrientation(upper, [pos[0], pos[1], pos[2] + rise], orn, physicsClientId=cid)
-                # Fully clear (not just within tolerance), so it drops onto its support.
-                if not p.getClosestPoints(upper, other, 0.0, physicsClientId=cid):
-                    break
-                rise += step_m
-            else:
-                p.resetBasePositionAndOrientation(upper, pos, orn, physicsClientId=cid)
-                log.warning("settling: objects %s and %s stay interlocked (lift > %.2f m needed)",
-                            self.key_of.get(a), self.key_of.get(b), max_lift_m)
-                continue
-            lifted += 1
-            log.info("settling: lifted object %s by %.3f m out of object %s",
-                     self.key_of.get(upper), rise, self.key_of.get(other))
-        return lifted
-
-    def _upper(self, a: int, b: int, dynamic: set[int]) -> int:
-        if a not in dynamic:
-            return b
-        if b not in dynamic:
-            return a
-        za, zb = self.aabb(a)[0, 2], self.aabb(b)[0, 2]
-        if abs(za - zb) > 1e-3:
-            return a if za > zb else b
-        ma = self.p.getDynamicsInfo(a, -1, physicsClientId=self.cid)[0]
-        mb = self.p.getDynamicsInfo(b, -1, physicsClientId=self.cid)[0]
-        return a if ma <= mb else b
-
-    def enforce(self, upright: set[int], max_speed: float, tilt_tol_rad: float = 3e-3) -> tuple[float, float, int]:
-        """Remove roll/pitch motion and tilt of upright bodies, clamp speeds.
-
-        Returns the largest linear (m/s) and angular (rad/s) speed before the clamp and
-        how many bodies were clamped.
-        """
-        p, cid = self.p, self.cid
-        lin_max, ang_max, clamped = 0.0, 0.0, 0
+        speeds = {}
         for uid in self.dynamic:
             v, w = p.getBaseVelocity(uid, physicsClientId=cid)
-            speed = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
-            lin_max = max(lin_max, speed)
-            fix = False
-            if uid in upright:
-                if abs(w[0]) > 1e-6 or abs(w[1]) > 1e-6:
-                    w, fix = (0.0, 0.0, w[2]), True
-                pos, (x, y, z, qw) = p.getBasePositionAndOrientation(uid, physicsClientId=cid)
-                R = from_quat_wxyz([qw, x, y, z])
-                if R[2, 2] < math.cos(tilt_tol_rad):
-                    yaw = math.atan2(R[1, 0], R[0, 0])
-                    p.resetBasePositionAndOrientation(uid, pos, [0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)],
-                                                      physicsClientId=cid)
-            ang_max = max(ang_max, math.sqrt(w[0] ** 2 + w[1] ** 2 + w[2] ** 2))
-            if speed > max_speed:
-                v, fix = tuple(c * max_speed / speed for c in v), True
-                clamped += 1
-            if fix:
-                p.resetBaseVelocity(uid, v, w, physicsClientId=cid)
-        return lin_max, ang_max, clamped
+            speeds[uid] = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
+            if uid not in upright:
+                continue
+            if abs(w[0]) > 1e-6 or abs(w[1]) > 1e-6:
+                p.resetBaseVelocity(uid, v, (0.0, 0.0, w[2]), physicsClientId=cid)
+            pos, orn = p.getBasePositionAndOrientation(uid, physicsClientId=cid)
+            R = p.getMatrixFromQuaternion(orn)  # row-major 3x3
+            if R[8] < math.cos(tilt_tol_rad):
+                yaw = math.atan2(R[3], R[0])
+                p.resetBasePositionAndOrientation(uid, pos, [0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)],
+                                                  physicsClientId=cid)
+        return speeds
 
-    def zero_velocities(self) -> None:
-        for uid in self.dynamic:
-            self.p.resetBaseVelocity(uid, [0, 0, 0], [0, 0, 0], physicsClientId=self.cid)
 
-    def closest(self, a: int, b: int, distance: float) -> list[tuple[float, float]]:
-        """(distance_m, normal_z from b towards a) of the closest points of two bodies."""
-        pts = self.p.getClosestPoints(a, b, distance, physicsClientId=self.cid)
-        return [(float(c[8]), float(c[7][2])) for c in pts]
+class PyBulletQueries:
+    """:class:`~assetmap.physics.protocol.ContactQueries` on a PyBullet DIRECT client."""
 
-    def aabb(self, uid: int) -> np.ndarray:
-        lo, hi = self.p.getAABB(uid, physicsClientId=self.cid)
-        return np.array([lo, hi], dtype=np.float64)
+    def __init__(self, config: SettleConfig, bodies: Sequence[RigidBody], structure: Sequence[Structure]):
+        self._world = _World(config, bodies, structure, dynamics=False)
+
+    def set_pose(self, key: int, T_world_object: np.ndarray) -> None:
+        self._world.set_pose(key, T_world_object)
+
+    def closest(self, a: BodyKey, b: BodyKey, max_distance_m: float = 0.0) -> list[ClosestPoint]:
+        w = self._world
+        return w.closest_points(w.resolve(a), w.resolve(b), max_distance_m)
+
+    def close(self) -> None:
+        self._world.close()
+
+    def __enter__(self) -> PyBulletQueries:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
 
 class PyBulletPhysics:
@@ -262,102 +270,30 @@ class PyBulletPhysics:
             raise ValueError("physics backend 'pybullet' needs the pybullet package: pip install pybullet")
         self.config = config or SettleConfig()
 
-    def simulate(self, bodies: Sequence[RigidBody], structure: Sequence[Structure] = ()) -> SimulationOutcome:
+    def queries(self, bodies: Sequence[RigidBody], structure: Sequence[Structure] = ()) -> PyBulletQueries:
+        return PyBulletQueries(self.config, bodies, structure)
+
+    def simulate(self, bodies: Sequence[RigidBody], structure: Sequence[Structure] = (),
+                 duration_s: float = 1.0) -> SimulationOutcome:
         cfg = self.config
         t0 = time.perf_counter()
-        with _World(cfg, bodies, structure) as world:
+        with _World(cfg, bodies, structure, dynamics=True) as world:
             p, cid = world.p, world.cid
+            max_speed = {b.key: 0.0 for b in bodies}
             steps = 0
-            if world.dynamic:
-                p.setGravity(0, 0, 0, physicsClientId=cid)
-                n_depen = math.ceil(cfg.depenetration_max_time_s / cfg.time_step_s)
-                history: list[float] = []
-                resolved = False
-                for _ in range(n_depen):
-                    p.stepSimulation(physicsClientId=cid)
-                    steps += 1
-                    world.zero_velocities()
-                    history.append(world.deepest_contact())
-                    if history[-1] <= cfg.depenetration_tolerance_m:
-                        resolved = True
-                        break
-                    # Stuck (interlocked): the deepest contact stopped shrinking.
-                    if len(history) > _STALL_STEPS and history[-1] > 0.98 * history[-1 - _STALL_STEPS]:
-                        break
-                if not resolved:
-                    if world.lift_interlocked(cfg.depenetration_tolerance_m, cfg.max_lift_m):
-                        world.zero_velocities()
-            depen_steps = steps
-            at_rest, max_speed = True, 0.0
-            if world.dynamic:
+            if world.dynamic and duration_s > 0:
                 p.setGravity(0, 0, -9.81, physicsClientId=cid)
                 check = max(1, round(_CHECK_EVERY_S / cfg.time_step_s))
-                need = max(1, math.ceil(cfg.rest_window_s / (check * cfg.time_step_s)))
-                quiet, at_rest, lin, clamped = 0, False, 0.0, 0
                 upright = {world.uid[b.key] for b in bodies if b.upright and not b.static}
-                for k in range(1, math.ceil(cfg.max_time_s / cfg.time_step_s) + 1):
+                for k in range(1, math.ceil(duration_s / cfg.time_step_s) + 1):
                     p.stepSimulation(physicsClientId=cid)
                     steps += 1
                     if k % check:
                         continue
-                    lin, ang, n_clamped = world.enforce(upright, cfg.max_speed_mps)
-                    clamped += n_clamped
-                    max_speed = max(max_speed, lin)
-                    quiet = quiet + 1 if (lin < cfg.rest_linear_mps and ang < cfg.rest_angular_radps) else 0
-                    if quiet >= need:
-                        at_rest = True
-                        break
-                if clamped:
-                    log.warning("settling: clamped %d body speeds above %.1f m/s", clamped, cfg.max_speed_mps)
-                if not at_rest:
-                    log.warning("settling: not at rest after %.1f s simulated (speed %.3f m/s)", cfg.max_time_s, lin)
-            poses = {b.key: world.pose(b.key) if not b.static else b.T_world_object.copy() for b in bodies}
-        return SimulationOutcome(
-            T_world_object=poses, simulated_time_s=steps * cfg.time_step_s,
-            depenetration_time_s=depen_steps * cfg.time_step_s, steps=steps, at_rest=at_rest,
-            max_speed_mps=max_speed, wall_time_s=time.perf_counter() - t0)
-
-    def contacts(self, bodies: Sequence[RigidBody], structure: Sequence[Structure] = ()) -> ContactReport:
-        report = ContactReport()
-        with _World(self.config, bodies, structure) as world:
-            keys = [b.key for b in bodies]
-            static = {b.key for b in bodies if b.static}
-            boxes = {k: world.aabb(world.uid[k]) for k in keys}
-            for i, a in enumerate(keys):
-                ua = world.uid[a]
-                # Penetrations with the other objects (each pair once).
-                for b in keys[i + 1:]:
-                    if a in static and b in static:
-                        continue
-                    if not _aabb_overlap(boxes[a], boxes[b], 0.0):
-                        continue
-                    d = min([0.0, *(dist for dist, _ in world.closest(ua, world.uid[b], 0.0))])
-                    if d < 0:
-                        report.penetrations.append((a, b, -d))
-                floor = world.closest(ua, world.floor, 1e3)
-                floor_gap = min(dist for dist, _ in floor) if floor else float(boxes[a][0, 2] - self.config.floor_z)
-                if floor_gap < 0:
-                    report.floor_penetration_m[a] = -floor_gap
-                deepest = 0.0
-                for sid in world.structure_ids:
-                    if _aabb_overlap(boxes[a], world.aabb(sid), 0.0):
-                        deepest = max([deepest, *(-dist for dist, _ in world.closest(ua, sid, 0.0))])
-                if deepest > 0:
-                    report.structure_penetration_m[a] = deepest
-                # Support: the nearest body below (contact normal pointing up towards a).
-                gap = floor_gap
-                for b in keys:
-                    if b == a or boxes[b][0, 2] >= boxes[a][0, 2] + 1e-3:
-                        continue
-                    if not _aabb_overlap(boxes[a][:, :2], boxes[b][:, :2], 0.0):
-                        continue
-                    for dist, nz in world.closest(ua, world.uid[b], _SUPPORT_QUERY_M):
-                        if nz > _SUPPORT_NORMAL_Z:
-                            gap = min(gap, dist)
-                report.support_gap_m[a] = max(0.0, gap)
-        return report
-
-
-def _aabb_overlap(a: np.ndarray, b: np.ndarray, margin: float) -> bool:
-    """Whether two (2, D) [min, max] boxes overlap, with ``margin`` slack."""
-    return bool(np.all(a[0] <= b[1] + margin) and np.all(b[0] <= a[1] + margin))
+                    for uid, speed in world.enforce(upright).items():
+                        key = world.key_of[uid]
+                        max_speed[key] = max(max_speed[key], speed)
+            poses = {b.key: world.pose(b.key) for b in bodies}
+        return SimulationOutcome(T_world_object=poses, max_speed_mps=max_speed,
+                                 simulated_time_s=steps * cfg.time_step_s, steps=steps,
+                                 wall_time_s=time.perf_counter() - t0)
