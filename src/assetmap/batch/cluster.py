@@ -28,8 +28,9 @@ class RayConfig:
     """Where the tasks run and what each one reserves."""
 
     address: str | None = None
-    """Ray cluster: None starts a local Ray in this process; ``auto`` joins the ``ray start``
-    cluster of this machine; ``ray://HOST:10001`` a remote cluster (Ray Client)."""
+    """Ray cluster: None starts a local Ray in this process (or joins $RAY_ADDRESS when set, as
+    inside a Ray job); ``auto`` joins the ``ray start`` cluster of this machine;
+    ``ray://HOST:10001`` a remote cluster (Ray Client)."""
     local_cpus: int | None = None
     """CPUs of the local Ray (None: all of this machine's); ignored with an address."""
     local_object_store_mb: int = 512
@@ -92,19 +93,21 @@ def ray_session(config: RayConfig) -> Iterator[Any]:
     ray = import_ray()
     started = False
     if not ray.is_initialized():
+        # Inside a Ray job (`ray job submit`, a KubeRay RayJob) RAY_ADDRESS names the job's cluster.
+        address = config.address or os.environ.get("RAY_ADDRESS") or None
         kwargs: dict[str, Any] = {"include_dashboard": False, "logging_level": logging.WARNING,
                                   "log_to_driver": False}
-        if config.address is None:
+        if address is None:
             kwargs.update(num_cpus=config.local_cpus or os.cpu_count() or 1,
                           object_store_memory=config.local_object_store_mb * 2**20)
         else:
-            kwargs["address"] = config.address
+            kwargs["address"] = address
         try:
             ray.init(**kwargs)
         except ConnectionError as e:
-            raise ValueError(f"cannot connect to the Ray cluster at {config.address!r}: {e}") from None
+            raise ValueError(f"cannot connect to the Ray cluster at {address!r}: {e}") from None
         started = True
-        log.info("started Ray %s", "locally" if config.address is None else f"at {config.address}")
+        log.info("started Ray %s", "locally" if address is None else f"at {address}")
     try:
         check_fits(config, ray)
         yield ray
