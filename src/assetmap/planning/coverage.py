@@ -211,12 +211,12 @@ def plan_coverage(grid: OccupancyGrid, reachable: np.ndarray, camera: CameraMode
         blocked = np.where(inside, occ.ravel()[lin], True)  # outside the grid: nothing to see, stop there
         tid = np.where(inside, target_id[lin], -1)
         los = (L @ blocked.T.astype(np.float32)).T < 0.5  # (C, M): no occluder strictly between
-        ok = los & (tid >= 0)
+        c_idx, m_idx = np.nonzero(los & (tid >= 0))
+        t_idx = tid[c_idx, m_idx]
         for y in range(len(yaws)):
-            vis = ok & in_view[y][None, :]
-            c_idx, m_idx = np.nonzero(vis)
-            rows.append((k0 + c_idx) * len(yaws) + y)
-            cols.append(tid[c_idx, m_idx])
+            sel = in_view[y][m_idx]
+            rows.append((k0 + c_idx[sel]) * len(yaws) + y)
+            cols.append(t_idx[sel])
     r_all, c_all = np.concatenate(rows), np.concatenate(cols)
     n_sets = len(cand_c) * len(yaws)
     S = csr_matrix((np.ones(len(r_all), np.float32), (r_all, c_all)), shape=(n_sets, len(tflat)))

@@ -117,9 +117,10 @@ def segment_cells(grid: OccupancyGrid, a: np.ndarray, b: np.ndarray) -> np.ndarr
             q = np.floor(mids[edge]).astype(np.int64)
             q[:, k] -= 1
             cells.append(q)
-    # A crossing through a cell corner touches all four cells around it.
+    # A crossing through a cell corner touches all four cells around it (an end point on a
+    # corner counts only in the cell that holds it, as the waypoint checks count it).
     p = pa + t[:, None] * d
-    corner = np.all(np.abs(p - np.round(p)) < 1e-9, axis=1)
+    corner = np.all(np.abs(p - np.round(p)) < 1e-9, axis=1) & (t > 0) & (t < 1)
     if corner.any():
         q = np.round(p[corner]).astype(np.int64)
         cells.extend([q - 1, q, np.c_[q[:, 0] - 1, q[:, 1]], np.c_[q[:, 0], q[:, 1] - 1]])
