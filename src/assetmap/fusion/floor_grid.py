@@ -281,11 +281,9 @@ class FloorGrid:
 
     # --- files ------------------------------------------------------------------
 
-    def save(self, path: str | Path) -> Path:
-        """Write ``floor_grid.npz`` atomically (``docs/formats.md``)."""
-        from assetmap.io.atomic import write_npz
-
-        return write_npz(path, {
+    def state(self) -> dict[str, np.ndarray]:
+        """The grid as named arrays (what ``floor_grid.npz`` holds; for checkpoints too)."""
+        return {
             "schema": np.array(FLOOR_GRID_SCHEMA),
             "config_json": np.array(json.dumps(asdict(self.config))),
             "cell_m": np.float64(self.cell_m),
@@ -295,7 +293,33 @@ class FloorGrid:
             "free_frames": self.free_frames,
             "occupied_frames": self.occupied_frames,
             "camera_positions": np.asarray(self.camera_positions, dtype=np.float32),
-        })
+        }
+
+    @classmethod
+    def from_state(cls, data: dict[str, np.ndarray], source: str = "floor grid") -> FloorGrid:
+        """The grid from :meth:`state`'s arrays; a ValueError naming ``source`` when they are malformed."""
+        schema = str(data.get("schema", ""))
+        if schema != FLOOR_GRID_SCHEMA:
+            raise ValueError(f"{source}: expected schema {FLOOR_GRID_SCHEMA!r}, got {schema!r}")
+        try:
+            cfg = FloorGridConfig(**json.loads(str(data["config_json"])))
+            arrays = [np.asarray(data[k], dtype=np.uint32) for k in ("floor_frames", "free_frames", "occupied_frames")]
+            origin = np.asarray(data["origin_xy"], dtype=np.float64).reshape(2)
+            floor_z = float(data["floor_z"])
+            cams = np.asarray(data["camera_positions"], dtype=np.float32).reshape(-1, 3)
+        except (KeyError, TypeError, ValueError) as e:
+            raise ValueError(f"{source}: malformed floor grid ({e})") from None
+        if arrays[0].ndim != 2 or any(a.shape != arrays[0].shape for a in arrays):
+            raise ValueError(f"{source}: floor grid arrays must share one 2D shape, got {[a.shape for a in arrays]}")
+        if abs(float(data["cell_m"]) - cfg.cell_m) > 1e-9 or not np.all(np.isfinite(origin)):
+            raise ValueError(f"{source}: inconsistent cell_m / origin_xy")
+        return cls(cfg, origin, *arrays, None if math.isnan(floor_z) else floor_z, cams)
+
+    def save(self, path: str | Path) -> Path:
+        """Write ``floor_grid.npz`` atomically (``docs/formats.md``)."""
+        from assetmap.io.atomic import write_npz
+
+        return write_npz(path, self.state())
 
     @classmethod
     def load(cls, path: str | Path) -> FloorGrid:
@@ -308,22 +332,7 @@ class FloorGrid:
                 data = {k: z[k] for k in z.files}
         except (OSError, ValueError) as e:
             raise ValueError(f"{path}: not a readable NPZ file ({e})") from None
-        schema = str(data.get("schema", ""))
-        if schema != FLOOR_GRID_SCHEMA:
-            raise ValueError(f"{path}: expected schema {FLOOR_GRID_SCHEMA!r}, got {schema!r}")
-        try:
-            cfg = FloorGridConfig(**json.loads(str(data["config_json"])))
-            arrays = [np.asarray(data[k], dtype=np.uint32) for k in ("floor_frames", "free_frames", "occupied_frames")]
-            origin = np.asarray(data["origin_xy"], dtype=np.float64).reshape(2)
-            floor_z = float(data["floor_z"])
-            cams = np.asarray(data["camera_positions"], dtype=np.float32).reshape(-1, 3)
-        except (KeyError, TypeError, ValueError) as e:
-            raise ValueError(f"{path}: malformed floor grid ({e})") from None
-        if arrays[0].ndim != 2 or any(a.shape != arrays[0].shape for a in arrays):
-            raise ValueError(f"{path}: floor grid arrays must share one 2D shape, got {[a.shape for a in arrays]}")
-        if abs(float(data["cell_m"]) - cfg.cell_m) > 1e-9 or not np.all(np.isfinite(origin)):
-            raise ValueError(f"{path}: inconsistent cell_m / origin_xy")
-        return cls(cfg, origin, *arrays, None if math.isnan(floor_z) else floor_z, cams)
+        return cls.from_state(data, str(path))
 
 
 def estimate_floor_z(points_world: np.ndarray, camera_z: float, bin_m: float = 0.02) -> float | None:
