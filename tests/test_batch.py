@@ -17,6 +17,7 @@ from assetmap.batch.sequences import is_finished, make_jobs
 
 FRAMES = 12
 SEEDS = (0, 1, 2)
+DRIVER_THREADS = {name: os.environ.get(name) for name in THREAD_VARIABLES}  # before any Ray starts
 
 
 # -- without Ray ----------------------------------------------------------------------------
@@ -49,12 +50,19 @@ def test_a_run_is_finished_with_its_map_and_report_and_no_checkpoint(tmp_path):
     assert not is_finished(tmp_path)  # a killed run: resumed, not skipped
 
 
-def test_task_options_carry_resources_retries_and_threads():
+def test_task_options_carry_resources_retries_and_threads(monkeypatch):
+    from assetmap.batch import cluster
+
+    monkeypatch.setattr(cluster, "_local_worker_env", None)  # a cluster: workers need the variables
     opts = RayConfig(cpus_per_task=2, memory_gb_per_task=1.5, max_retries=3).task_options()
     assert opts["num_cpus"] == 2 and opts["memory"] == int(1.5 * 2**30) and opts["max_retries"] == 3
     assert opts["retry_exceptions"] == [OSError]  # bad input (ValueError) is not retried
     assert opts["runtime_env"]["env_vars"] == {name: "2" for name in THREAD_VARIABLES}
     assert RayConfig(cpus_per_task=0.5).task_options()["runtime_env"]["env_vars"]["OMP_NUM_THREADS"] == "1"
+    # A local Ray started with one thread per worker: no runtime environment for 1-CPU tasks.
+    monkeypatch.setattr(cluster, "_local_worker_env", RayConfig().thread_env())
+    assert "runtime_env" not in RayConfig().task_options()
+    assert RayConfig(cpus_per_task=2).task_options()["runtime_env"]["env_vars"]["MKL_NUM_THREADS"] == "2"
     with pytest.raises(ValueError, match="cpus_per_task"):
         RayConfig(cpus_per_task=0).validate()
 
@@ -110,6 +118,18 @@ def batch_run(ray_cluster, sequences, library_dir, serial_runs, tmp_path_factory
     result = run_batch(make_jobs(sequences, library_dir, out), preset("default"),
                        RayConfig(memory_gb_per_task=1.0), on_progress=progress.append, poll_s=0.2)
     return out, result, progress
+
+
+@pytest.mark.slow
+def test_workers_run_with_one_thread_per_cpu(ray_cluster):
+    def threads() -> dict:  # nested: Ray pickles it by value (workers cannot import this module)
+        return {name: os.environ.get(name) for name in THREAD_VARIABLES}
+
+    ray = ray_cluster
+    for cpus in (1, 2):
+        options = RayConfig(cpus_per_task=cpus, memory_gb_per_task=0.5).task_options()
+        assert ray.get(ray.remote(threads).options(**options).remote()) == {n: str(cpus) for n in THREAD_VARIABLES}
+    assert threads() == DRIVER_THREADS  # the driver's own environment is left as it was
 
 
 @pytest.mark.slow

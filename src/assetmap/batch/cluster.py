@@ -58,17 +58,32 @@ class RayConfig:
     def threads_per_task(self) -> int:
         return max(1, int(self.cpus_per_task))
 
+    def thread_env(self) -> dict[str, str]:
+        """The thread-pool variables of a task's worker process."""
+        return {name: str(self.threads_per_task) for name in THREAD_VARIABLES}
+
     def task_options(self) -> dict[str, Any]:
-        """``.options(...)`` of every assetmap task: resources, retries, thread pools."""
-        threads = str(self.threads_per_task)
-        return {
+        """``.options(...)`` of every assetmap task: resources, retries, thread pools.
+
+        A worker process sizes its thread pools once, at start, from its environment: the
+        task's runtime environment sets it, except on a local Ray that
+        :func:`ray_session` started with these variables already in every worker's
+        environment (a runtime environment would start new workers, about 1.5 s).
+        """
+        options: dict[str, Any] = {
             "num_cpus": self.cpus_per_task,
             "memory": int(self.memory_gb_per_task * 2**30),
             "max_retries": self.max_retries,
             "retry_exceptions": [OSError],
-            # A worker process sizes its thread pools once, at start: set them in its environment.
-            "runtime_env": {"env_vars": {name: threads for name in THREAD_VARIABLES}},
         }
+        if _local_worker_env != self.thread_env():
+            options["runtime_env"] = {"env_vars": self.thread_env()}
+        return options
+
+
+# The thread variables every worker of the local Ray started by ray_session inherits (None:
+# no such Ray). Ray itself is process-wide state; this records how it was started.
+_local_worker_env: dict[str, str] | None = None
 
 
 def import_ray():
@@ -89,6 +104,7 @@ def ray_session(config: RayConfig) -> Iterator[Any]:
     requests are checked against the nodes, so a task that no node can hold is a clear
     ValueError instead of a batch that waits forever.
     """
+    global _local_worker_env
     config.validate()
     ray = import_ray()
     started = False
@@ -102,11 +118,22 @@ def ray_session(config: RayConfig) -> Iterator[Any]:
                           object_store_memory=config.local_object_store_mb * 2**20)
         else:
             kwargs["address"] = address
+        # A local Ray's workers are forked from its raylet, which inherits this environment.
+        worker_env = config.thread_env() if address is None else {}
+        saved = {name: os.environ.get(name) for name in worker_env}
+        os.environ.update(worker_env)
         try:
             ray.init(**kwargs)
         except ConnectionError as e:
             raise ValueError(f"cannot connect to the Ray cluster at {address!r}: {e}") from None
+        finally:
+            for name, value in saved.items():
+                if value is None:
+                    os.environ.pop(name, None)
+                else:
+                    os.environ[name] = value
         started = True
+        _local_worker_env = worker_env or None
         log.info("started Ray %s", "locally" if address is None else f"at {address}")
     try:
         check_fits(config, ray)
@@ -114,6 +141,7 @@ def ray_session(config: RayConfig) -> Iterator[Any]:
     finally:
         if started:
             ray.shutdown()
+            _local_worker_env = None
 
 
 def check_fits(config: RayConfig, ray) -> None:
