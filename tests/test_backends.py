@@ -31,7 +31,7 @@ def test_every_registered_backend_resolves_and_reports_availability():
 
 
 def test_unknown_names_list_the_known_ones():
-    with pytest.raises(ValueError, match="choose from auto, geometric, oracle"):
+    with pytest.raises(ValueError, match="choose from auto, geometric, geometric-2d, oracle"):
         backends.spec("segmenter", "sam")
     with pytest.raises(ValueError, match="unknown stage"):
         backends.names("tracker")
@@ -88,7 +88,7 @@ def test_a_new_segmenter_plugs_in_by_one_registry_line(registry, library, synth_
         report = mapper.add(frame)
         assert report.detections == 1
     assert mapper.perception.segmenter.name == "whole_frame"
-    assert any("crate" in s.label_votes for s in mapper.tracker.slots.values())
+    assert any("crate" in s.label_votes for s in mapper.slots.values())
     assert mapper.finish().metadata["backends"]["segmenter"] == "whole_frame"
 
 

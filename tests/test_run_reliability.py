@@ -142,7 +142,7 @@ def test_identical_runs_write_identical_map_files(sequences, library, tmp_path):
     for name in ("map.json", "report.json", "map.usda"):
         assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name
     timings = json.loads((tmp_path / "a" / "timings.json").read_text())
-    assert timings["settling"], "the settling times moved to timings.json"
+    assert timings["finish"]["settling"] > 0, "settling's wall time is in timings.json"
 
 
 def _meta(run_dir) -> dict:

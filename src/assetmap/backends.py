@@ -14,7 +14,8 @@ silent fallback and never a download.
 
 Stages and the protocol their backends implement:
 
-- ``segmenter``: :class:`assetmap.perception.protocol.Segmenter`
+- ``segmenter``: :class:`assetmap.perception.protocol.Segmenter` (kind ``frame``) or
+  :class:`assetmap.stages.perception.Perception` (kind ``volume``)
 - ``embedder``: :class:`assetmap.retrieval.embedder.Embedder`
 - ``physics``: :class:`assetmap.stages.settle.Settler`
 """
@@ -69,6 +70,9 @@ class BackendSpec:
         target: ``"package.module:Class"``, imported only when the backend is used.
         summary: one line for ``assetmap info``.
         auto: preference of ``auto`` (higher first); None = never chosen by ``auto``.
+        kind: for segmenters, ``frame`` (a 2D ``Segmenter`` whose detections the slot
+            tracker associates) or ``volume`` (a perception stage that segments the
+            world volume itself).
     """
 
     stage: str
@@ -76,6 +80,7 @@ class BackendSpec:
     target: str
     summary: str
     auto: int | None = 0
+    kind: str = "frame"
 
 
 @dataclass
@@ -85,10 +90,12 @@ class BuildContext:
     Attributes:
         library: the asset library of the run.
         sequence_dir: the sequence folder being mapped (the oracle reads its ground truth).
+        volume: the run's world volume (``assetmap.fusion.volume.WorldVolume``).
     """
 
     library: Any = None
     sequence_dir: Path | None = None
+    volume: Any = None
 
 
 class BackendUnavailable(ValueError):
@@ -96,8 +103,11 @@ class BackendUnavailable(ValueError):
 
 
 REGISTRY: tuple[BackendSpec, ...] = (
-    BackendSpec("segmenter", "geometric", "assetmap.perception.geometric:GeometricSegmenter",
-                "class-agnostic segments of the depth beside floor and walls (no weights)", auto=0),
+    BackendSpec("segmenter", "geometric", "assetmap.stages.perception:VolumePerception",
+                "class-agnostic parts of the fused world volume beside floor and walls (no weights)",
+                auto=0, kind="volume"),
+    BackendSpec("segmenter", "geometric-2d", "assetmap.perception.geometric:GeometricSegmenter",
+                "class-agnostic segments of each frame's depth beside floor and walls (no weights)", auto=None),
     BackendSpec("segmenter", "oracle", "assetmap.perception.oracle:OracleSegmenter",
                 "ground-truth masks of a synthetic sequence (an upper bound, for ablations)", auto=None),
     BackendSpec("embedder", "geometric", "assetmap.retrieval.embedder:GeometricEmbedder",

@@ -13,15 +13,18 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from assetmap.fusion.volume import VolumeConfig
 from assetmap.perception.geometric import GeometricSegmenterConfig
 from assetmap.perception.oracle import OracleConfig
 from assetmap.perception.structure import StructureConfig
+from assetmap.perception.volume import VolumeSegmenterConfig
 from assetmap.physics.config import SettleConfig
 from assetmap.reconcile.clusters import ReconcileConfig
 from assetmap.registration.config import RegistrationConfig
 from assetmap.registration.rerank import ExplainConfig
 from assetmap.retrieval.embedder import GeometricEmbedderConfig
 from assetmap.retrieval.index import IndexConfig
+from assetmap.stages.evidence import EvidenceConfig
 from assetmap.tracking.slots import TrackerConfig
 
 
@@ -51,10 +54,13 @@ class SegmenterConfig:
     """Segmentation: which backend, and each backend's parameters."""
 
     backend: str = "geometric"
-    """Backend (see `assetmap info`): geometric (no weights), oracle (synthetic ground
-    truth, an ablation), or auto (the best one installed)."""
-    geometric: GeometricSegmenterConfig = field(default_factory=GeometricSegmenterConfig)
-    """The geometric segmenter."""
+    """Backend (see `assetmap info`): geometric (the fused volume, no weights),
+    geometric-2d (each frame's depth), oracle (synthetic ground truth, an ablation), or
+    auto (the best one installed)."""
+    geometric: VolumeSegmenterConfig = field(default_factory=VolumeSegmenterConfig)
+    """The fused-volume segmenter."""
+    geometric_2d: GeometricSegmenterConfig = field(default_factory=GeometricSegmenterConfig)
+    """The per-frame depth segmenter."""
     oracle: OracleConfig = field(default_factory=OracleConfig)
     """The ground-truth oracle."""
 
@@ -79,8 +85,11 @@ class MapperConfig:
 
     frames: FrameConfig = field(default_factory=FrameConfig)
     """Frame selection and preprocessing."""
+    volume: VolumeConfig = field(default_factory=VolumeConfig)
+    """The world volume every frame is fused into (TSDF and keyframes)."""
     structure: StructureConfig = field(default_factory=StructureConfig)
-    """Floor and wall recognition."""
+    """Per-frame floor and wall recognition (per-frame segmenters; the fused-volume
+    segmenter fits its own on the whole map)."""
     segmenter: SegmenterConfig = field(default_factory=SegmenterConfig)
     """Segmentation."""
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
@@ -93,6 +102,8 @@ class MapperConfig:
     as chairs; on the synthetic benchmark no true object fitted below 0.45)."""
     explain: ExplainConfig = field(default_factory=ExplainConfig)
     """How many candidates are registered per slot, and fitting several assets to one slot."""
+    evidence: EvidenceConfig = field(default_factory=EvidenceConfig)
+    """The observed support and free space a placed asset needs."""
     reconcile: ReconcileConfig = field(default_factory=ReconcileConfig)
     """Clustering and selection of placed assets."""
     settle: SettleConfig | None = field(default_factory=SettleConfig)

@@ -2,10 +2,11 @@
 
 ``Mapper`` only schedules the stages (:mod:`assetmap.stages`):
 
-    add(frame):  gate -> geometry -> structure -> perception (segment, track)
+    add(frame):  gate -> fusion (world volume) -> perception (slots)
                  every fit_every_n_frames:    fitting (retrieve, register, explain)
                  every reconcile.every_n_frames: reconciliation
-    finish():    fitting (what changed) -> reconciliation -> assembly -> settling
+    finish():    perception (flush) -> fitting (what changed) -> reconciliation
+                 -> assembly -> settling
 
 A batch run is a loop over ``add``; ``checkpoint`` / ``restore`` carry every stage's
 state so a killed run resumes and produces the same map.
@@ -21,13 +22,13 @@ from typing import Any
 import numpy as np
 
 from assetmap import backends
-from assetmap.geometry.frame_points import FrameGeometry
-from assetmap.perception.protocol import FrameContext
+from assetmap.fusion.volume import WorldVolume
 from assetmap.reconcile.hulls import HullCache
 from assetmap.stages.contracts import FrameReport
+from assetmap.stages.evidence import EvidenceCheck
 from assetmap.stages.fitting import FittingStage
 from assetmap.stages.gate import FrameGate
-from assetmap.stages.perception import FramePerception, StructureStage
+from assetmap.stages.perception import build_perception, scene_points
 from assetmap.stages.reconcile import ReconcileStage
 from assetmap.stages.retrieval import RetrievalStage
 from assetmap.stages.settle import SettleRequest, assemble_map
@@ -57,6 +58,7 @@ class Mapper:
             raise ValueError(f"asset library {getattr(library, 'root', '')} is empty: nothing to place")
         context = context or backends.BuildContext(library=library)
         self.config, self.library = config, library
+        self.volume = context.volume = WorldVolume(config.volume)
         if retriever is None:
             from assetmap.retrieval.index import Retriever
 
@@ -64,20 +66,19 @@ class Mapper:
             retriever = Retriever.for_library(library, embedder, config=config.retrieval.index)
         hulls = HullCache(library)
         self.gate = FrameGate(config.frames)
-        self.structure = StructureStage(config.structure)
-        self.perception = FramePerception(backends.build("segmenter", config.segmenter.backend, config, context),
-                                          config.tracker)
+        self.perception = build_perception(config, context)
         self.fitting = FittingStage(config, library, RetrievalStage(retriever, config.explain,
                                                                     config.retrieval.label_filter), hulls)
-        self.reconciliation = ReconcileStage(config.reconcile, hulls)
+        self.reconciliation = ReconcileStage(config.reconcile, hulls,
+                                             EvidenceCheck(config.evidence, self.volume, self.fitting.models))
         self.settler = backends.build("physics", config.physics, config, context)
         self.frames_seen = 0
         self.reports: list[FrameReport] = []
         self.finish_timings: dict[str, float] = {}
 
     @property
-    def tracker(self):
-        return self.perception.tracker
+    def slots(self):
+        return self.perception.slots
 
     @property
     def kept(self):
@@ -99,11 +100,10 @@ class Mapper:
             self.reports.append(report)
             return report
         t0 = time.perf_counter()
-        geometry = FrameGeometry.compute(frame, cfg.frames.stride, cfg.frames.max_range_m)
-        context = FrameContext(geometry, self.structure.update(frame, geometry))
-        pre_s = time.perf_counter() - t0
-        seen = self.perception.add(frame, context)
-        report.timings = {"segmentation": pre_s + seen.segmentation_s, "tracking": seen.tracking_s}
+        self.volume.integrate(frame, cfg.frames.max_range_m)
+        fusion_s = time.perf_counter() - t0
+        seen = self.perception.add(frame)
+        report.timings = {"fusion": fusion_s, "segmentation": seen.segmentation_s, "tracking": seen.tracking_s}
         self.frames_seen += 1
         if self.frames_seen % cfg.fit_every_n_frames == 0:
             report.fitted_slots = self._fit(report.timings)
@@ -112,20 +112,20 @@ class Mapper:
             self._reconcile()
             report.timings["reconciliation"] = time.perf_counter() - t
         report.detections = seen.detections
-        report.slots = len(self.tracker.slots)
+        report.slots = len(self.slots)
         report.objects = len(self.kept)
         self.reports.append(report)
         return report
 
     def _fit(self, timings: dict[str, float], force: bool = False) -> int:
-        update = self.fitting.fit(self.tracker.slots, self.structure.model.floor_z, force)
+        update = self.fitting.fit(self.slots, self.perception.floor_z, force)
         for key, value in (("retrieval", update.retrieval_s), ("registration", update.registration_s),
                            ("fit_total", update.total_s)):
             timings[key] = timings.get(key, 0.0) + value
         return len(update.fitted)
 
     def _reconcile(self) -> None:
-        points, _ = self.perception.scene_points()
+        points, _ = scene_points(self.slots)
         self.reconciliation.run(self.fitting.candidates(), points)
 
     # --- the end -----------------------------------------------------------------
@@ -134,15 +134,16 @@ class Mapper:
         """Fit what changed, reconcile, settle, and return the map."""
         timings: dict[str, float] = {}
         t = time.perf_counter()
+        self.perception.flush()
         self._fit(timings, force=True)
         t1 = time.perf_counter()
         self._reconcile()
         t2 = time.perf_counter()
         placed = assemble_map(self.kept, self._evidence, self._metadata())
-        slots = self.tracker.slots
+        slots = self.slots
         request = SettleRequest(
             mesh_for=self.library.mesh, slot_points=lambda sid: slots[sid].points(), evidence=self._evidence,
-            alternatives=self.reconciliation.alternatives, floor_z=float(self.structure.model.floor_z or 0.0),
+            alternatives=self.reconciliation.alternatives, floor_z=float(self.perception.floor_z or 0.0),
             cache_dir=Path(self.library.root) / ".collision" if getattr(self.library, "root", None) else None)
         scene, settle_info = self.settler.settle(placed, request)
         self.finish_timings = {"fit": t1 - t, "reconciliation": t2 - t1,
@@ -151,19 +152,18 @@ class Mapper:
         return scene
 
     def _evidence(self, slot_id: int) -> tuple[list[int], int]:
-        s = self.tracker.slots.get(slot_id)
+        s = self.slots.get(slot_id)
         return (list(s.frames), s.n_points) if s is not None else ([], 0)
 
     def _metadata(self) -> dict[str, Any]:
-        model = self.structure.model
         return {
             "frames_processed": self.frames_seen,
             "frames_skipped": dict(self.skipped),
-            "slots": len(self.tracker.slots),
+            "slots": len(self.slots),
             "candidates": len(self.fitting.candidates()),
-            "floor_z": model.floor_z,
-            "walls": [w.to_dict() for w in model.walls],
-            "backends": {"segmenter": self.perception.segmenter.name, "embedder": self.fitting.retrieval.embedder_name,
+            "floor_z": self.perception.floor_z,
+            "walls": self.perception.walls(),
+            "backends": {"segmenter": self.perception.name, "embedder": self.fitting.retrieval.embedder_name,
                          "physics": self.settler.name},
         }
 
@@ -171,21 +171,25 @@ class Mapper:
 
     def checkpoint(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         """Every stage's state: a JSON-able part and named arrays."""
+        perception, arrays = self.perception.state()
         state = {
             "frames_seen": self.frames_seen,
             "gate": self.gate.state(),
-            "structure": self.structure.model.to_dict(),
-            "labels": self.tracker.state_labels(),
+            "perception": perception,
             "fitting": self.fitting.state(),
             "reports": [r.to_dict() for r in self.reports],
         }
-        return state, self.tracker.state_arrays()
+        volume = {f"volume/{k}": v for k, v in self.volume.state_arrays().items()}
+        return state, {**{f"perception/{k}": v for k, v in arrays.items()}, **volume}
 
     def restore(self, state: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
         """Restore a ``checkpoint``; the fitted candidates too, so the resumed run refits
         exactly the slots the uninterrupted run would have refitted."""
-        self.tracker.load_state(arrays, state["labels"])
-        self.structure.model.load_dict(state["structure"])
+        def part(prefix: str) -> dict[str, np.ndarray]:
+            return {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)}
+
+        self.volume.load_state(part("volume/"))
+        self.perception.load_state(state["perception"], part("perception/"))
         self.gate.load_state(state["gate"])
         self.fitting.load_state(state["fitting"])
         self.frames_seen = int(state["frames_seen"])

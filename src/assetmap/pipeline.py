@@ -27,6 +27,7 @@ from assetmap.config import MapperConfig
 from assetmap.io.atomic import write_json, write_npz
 from assetmap.mapper import Mapper
 from assetmap.stages.contracts import TIMED_STAGES, FrameReport
+from assetmap.stages.perception import slot_arrays
 from assetmap.types import SceneMap
 
 log = logging.getLogger(__name__)
@@ -122,16 +123,16 @@ def run_sequence(
     wall_clock = _pop_wall_clock(scene.metadata)
     if not scene.objects:
         log.warning("the map is empty: no object was placed (%d frames mapped, %d slots)",
-                    mapper.frames_seen, len(mapper.tracker.slots))
+                    mapper.frames_seen, len(mapper.slots))
     outputs = write_outputs(scene, library, out_dir)
-    outputs["slots"] = write_npz(out_dir / "slots.npz", mapper.perception.slot_arrays())
+    outputs["slots"] = write_npz(out_dir / "slots.npz", slot_arrays(mapper.slots))
     timings = timing_summary(mapper, wall) | {"settling": wall_clock}
     outputs["timings"] = write_json(out_dir / "timings.json", timings)
     outputs["report"] = write_json(out_dir / "report.json", {
         "frames": position + 1,
         "frames_processed": mapper.frames_seen,
         "frames_skipped": {k: v for k, v in mapper.skipped.items()},
-        "slots": len(mapper.tracker.slots),
+        "slots": len(mapper.slots),
         "objects": len(scene.objects),
         "objects_by_category": _count_by(scene),
         "settling": scene.metadata.get("settling", {}),

@@ -87,7 +87,9 @@ def _print_summary(console, result, title: str) -> None:
     console.print(
         f"mIOU {result.miou:.3f}   Objs {result.objs_str} ({result.objs:.3f})   "
         f"centroid err {f(result.centroid_error_m)} m   yaw err {f(result.yaw_error_deg, 1)} deg   "
-        f"Scan2CAD acc {result.scan2cad_acc:.3f}"
+        f"Scan2CAD acc {result.scan2cad_acc:.3f}\n"
+        f"precision over all categories (storage, monitors too): strict {result.osp_all_strict:.3f}, "
+        f"relaxed {result.osp_all_relaxed:.3f}"
     )
     if any(m.padded for m in result.per_class.values()):
         console.print(f"* padded by {result.config.door_padding_m:g} m before the tests")

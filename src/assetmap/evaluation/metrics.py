@@ -318,6 +318,9 @@ class EvalResult:
         objs: n_pred / n_gt; objs_all: n_pred_all / n_gt.
         centroid_error_m / yaw_error_deg: means over all matched pairs (None when none).
         scan2cad_acc: matched pairs within the Scan2CAD thresholds / n_gt.
+        osp_all_strict / osp_all_relaxed: precision over every prediction of any category
+            (storage and monitors too): correct when its best-IoU GT of the same label
+            gives a valid strict (relaxed) pair.
         matches: the one-to-one matched pairs of all classes.
         predictions: one verdict per prediction.
         unmatched_gt: indices of GT objects (of evaluation classes) not matched.
@@ -347,6 +350,8 @@ class EvalResult:
     centroid_error_m: float | None
     yaw_error_deg: float | None
     scan2cad_acc: float
+    osp_all_strict: float = 0.0
+    osp_all_relaxed: float = 0.0
     matches: list[MatchedPair] = field(default_factory=list)
     predictions: list[PredictionVerdict] = field(default_factory=list)
     unmatched_gt: list[int] = field(default_factory=list)
@@ -363,7 +368,7 @@ class EvalResult:
                 "n_gt", "n_pred", "n_pred_all", "n_relevant", "n_recalled_strict", "n_recalled_relaxed",
                 "n_correct_strict", "n_correct_relaxed", "osr_strict", "osp_strict", "f1_strict",
                 "osr_relaxed", "osp_relaxed", "f1_relaxed", "miou", "objs", "objs_all",
-                "centroid_error_m", "yaw_error_deg", "scan2cad_acc",
+                "centroid_error_m", "yaw_error_deg", "scan2cad_acc", "osp_all_strict", "osp_all_relaxed",
             )
         }
         return {
@@ -414,6 +419,26 @@ def _pair_tests(preds: list[EvalObject], gts: list[EvalObject], label: str, conf
     for i, j in zip(*np.nonzero(near), strict=True):
         tests[i][j] = pair_test(preds[i].box, gts[j].box, label, config)
     return tests
+
+
+def _precision_all(predictions: list[EvalObject], ground_truth: list[EvalObject],
+                   config: EvalConfig) -> tuple[float, float]:
+    """Strict and relaxed precision over every prediction, whatever its label: each is
+    tested against its best-IoU GT of the same label."""
+    if not predictions:
+        return 0.0, 0.0
+    strict = relaxed = 0
+    for label in sorted({p.label for p in predictions}):
+        P = [p for p in predictions if p.label == label]
+        G = [g for g in ground_truth if g.label == label]
+        if not G:
+            continue
+        for row in _pair_tests(P, G, label, config):
+            _, b = _best_gt(row)
+            if b >= 0 and row[b].valid:
+                strict += row[b].strict
+                relaxed += row[b].relaxed
+    return strict / len(predictions), relaxed / len(predictions)
 
 
 def _best_gt(row: list[PairTest | None]) -> tuple[float, int]:
@@ -537,6 +562,7 @@ def evaluate(
     osr_s, osr_r = _ratio(recalled_strict, n_gt_total), _ratio(recalled_relaxed, n_gt_total)
     osp_s, osp_r = _ratio(n_correct_strict, len(relevant)), _ratio(n_correct_relaxed, len(relevant))
     matched_gt = {m.gt_index for m in matches}
+    all_strict, all_relaxed = _precision_all(predictions, ground_truth, config)
     result = EvalResult(
         config=config,
         tasks=tasks,
@@ -561,6 +587,8 @@ def evaluate(
         centroid_error_m=_mean_or_none([m.centroid_error_m for m in matches]),
         yaw_error_deg=_mean_or_none([m.yaw_error_deg for m in matches]),
         scan2cad_acc=_ratio(sum(m.scan2cad for m in matches), n_gt_total),
+        osp_all_strict=all_strict,
+        osp_all_relaxed=all_relaxed,
         matches=matches,
         predictions=[verdicts[i] for i in range(len(predictions))],
         unmatched_gt=[j for j, g in enumerate(ground_truth) if g.label in classes and j not in matched_gt],

@@ -40,7 +40,7 @@ class GeometricSegmenter:
     structure stage before segmentation) from the ``FrameContext``.
     """
 
-    name = "geometric"
+    name = "geometric-2d"
 
     def __init__(self, config: GeometricSegmenterConfig | None = None):
         self.config = config or GeometricSegmenterConfig()
@@ -51,7 +51,7 @@ class GeometricSegmenter:
 
     @classmethod
     def from_config(cls, config, context) -> GeometricSegmenter:
-        return cls(config.segmenter.geometric)
+        return cls(config.segmenter.geometric_2d)
 
     def segment(self, frame: Frame, context: FrameContext) -> list[Detection]:
         """Instance masks of one frame (full resolution, blocky at the stride)."""

@@ -82,6 +82,8 @@ class DropKind(StrEnum):
     REPLACED = "replaced by smaller objects"
     COVERED_BY_GROUP = "covered by the objects replacing a larger one"
     COVERED_BY_LARGER = "covered by larger candidate"
+    UNSUPPORTED = "too little of its visible surface was observed"
+    SEEN_THROUGH = "the sensor saw through where it would stand"
 
 
 @dataclass(frozen=True)

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-TIMED_STAGES = ("segmentation", "tracking", "retrieval", "registration", "reconciliation", "settling")
+TIMED_STAGES = ("fusion", "segmentation", "tracking", "retrieval", "registration", "reconciliation", "settling")
 """Per-frame stage timings recorded in every ``FrameReport`` (seconds)."""
 
 

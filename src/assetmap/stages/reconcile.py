@@ -1,5 +1,6 @@
-"""Reconciliation as a stage: score every candidate against the observed points (the
-paper's density and distribution), then keep one per cluster (``reconcile``).
+"""Reconciliation as a stage: drop the candidates without evidence (``evidence``: support
+and free space, :mod:`assetmap.stages.evidence`), score the others against the observed
+points (the paper's density and distribution), then keep one per cluster (``reconcile``).
 
 Keeps the last result: the kept candidates, and for each the duplicates it suppressed
 (the alternatives settling may try when a kept object moves into free space).
@@ -7,10 +8,12 @@ Keeps the last result: the kept candidates, and for each the duplicates it suppr
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 from scipy.spatial import cKDTree
 
-from assetmap.reconcile.clusters import Candidate, ReconcileConfig, ReconcileResult, reconcile
+from assetmap.reconcile.clusters import Candidate, Drop, ReconcileConfig, ReconcileResult, reconcile
 from assetmap.reconcile.hulls import HullCache
 from assetmap.reconcile.scores import explanation_scores
 
@@ -18,24 +21,34 @@ from assetmap.reconcile.scores import explanation_scores
 class ReconcileStage:
     """Scores and reconciles candidates; ``kept`` and ``alternatives`` hold the last result."""
 
-    def __init__(self, config: ReconcileConfig, hulls: HullCache):
+    def __init__(self, config: ReconcileConfig, hulls: HullCache,
+                 evidence: Callable[[Candidate], Drop | None] | None = None):
         self.config = config
         self.hulls = hulls
+        self.evidence = evidence
         self.kept: list[Candidate] = []
         self.alternatives: dict[int, list[Candidate]] = {}
         self.result = ReconcileResult([], {})
 
     def run(self, candidates: list[Candidate], points_world: np.ndarray) -> list[Candidate]:
         """Score ``candidates`` against (N, 3) world points, reconcile, return the kept."""
+        lacking: dict[int, Drop] = {}
+        if self.evidence is not None and self.config.enabled:
+            for c in candidates:
+                why = self.evidence(c)
+                if why is not None:
+                    lacking[c.cand_id] = why
+            candidates = [c for c in candidates if c.cand_id not in lacking]
         self._score(candidates, points_world)
         if not candidates:
-            self.kept, self.alternatives, self.result = [], {}, ReconcileResult([], {})
+            self.kept, self.alternatives, self.result = [], {}, ReconcileResult([], lacking)
             return self.kept
         if not self.config.enabled:  # ablation: every fitted candidate stays
             self.kept, self.alternatives = list(candidates), {}
             self.result = ReconcileResult(list(candidates), {})
             return self.kept
         self.result = reconcile(candidates, self.config)
+        self.result.dropped.update(lacking)
         self.kept = self.result.kept
         by_id = {c.cand_id: c for c in candidates}
         self.alternatives = {kept: [by_id[c] for c in dups]

@@ -265,41 +265,52 @@ class SlotTracker:
 
     def state_arrays(self) -> dict[str, np.ndarray]:
         """Flat arrays describing every slot, for an NPZ checkpoint."""
-        out: dict[str, np.ndarray] = {"next_id": np.array([self._next_id])}
-        for sid, s in self.slots.items():
-            p = f"s{sid}_"
-            out[p + "keys"], out[p + "sums"], out[p + "csums"], out[p + "counts"] = s.keys, s.sums, s.color_sums, s.counts
-            out[p + "coarse"], out[p + "lohi"] = s.coarse, np.vstack([s.lo, s.hi])
-            out[p + "frames"] = np.asarray(s.frames, np.int64)
-            out[p + "views"] = np.asarray(s.views, np.float64).reshape(-1, 4, 4)
-            out[p + "meta"] = np.array([s.last_update, s.version])
-            out[p + "tracks"] = np.asarray(sorted(s.track_ids), np.int64)
-            for i, (area, crop) in enumerate(s.crops):
-                out[p + f"crop{i}_{area}"] = crop
-        return out
+        return slots_to_arrays(self.slots, self._next_id)
 
     def state_labels(self) -> dict[str, dict[str, float]]:
         return {str(sid): s.label_votes for sid, s in self.slots.items()}
 
     def load_state(self, arrays: dict[str, np.ndarray], labels: dict[str, dict[str, float]]) -> None:
-        self.slots = {}
-        self._next_id = int(arrays["next_id"][0])
-        sids = sorted({int(k[1:].split("_")[0]) for k in arrays if k.startswith("s") and k.endswith("_keys")})
-        for sid in sids:
-            p = f"s{sid}_"
-            lohi = arrays[p + "lohi"]
-            crops = sorted(
-                ((int(k.rsplit("_", 1)[1]), arrays[k]) for k in arrays if k.startswith(p + "crop")),
-                key=lambda c: -c[0],
-            )
-            meta = arrays[p + "meta"]
-            self.slots[sid] = SlotState(
-                slot_id=sid, keys=arrays[p + "keys"], sums=arrays[p + "sums"], color_sums=arrays[p + "csums"],
-                counts=arrays[p + "counts"], coarse=arrays[p + "coarse"], lo=lohi[0], hi=lohi[1],
-                frames=arrays[p + "frames"].tolist(), views=list(arrays[p + "views"]),
-                label_votes=dict(labels.get(str(sid), {})), crops=crops,
-                last_update=int(meta[0]), track_ids=set(arrays[p + "tracks"].tolist()), version=int(meta[1]),
-            )
+        self.slots, self._next_id = slots_from_arrays(arrays, labels)
+
+
+def slots_to_arrays(slots: dict[int, SlotState], next_id: int) -> dict[str, np.ndarray]:
+    """Flat arrays describing ``slots`` (label votes go in the JSON part)."""
+    out: dict[str, np.ndarray] = {"next_id": np.array([next_id])}
+    for sid, s in slots.items():
+        p = f"s{sid}_"
+        out[p + "keys"], out[p + "sums"], out[p + "csums"], out[p + "counts"] = s.keys, s.sums, s.color_sums, s.counts
+        out[p + "coarse"], out[p + "lohi"] = s.coarse, np.vstack([s.lo, s.hi])
+        out[p + "frames"] = np.asarray(s.frames, np.int64)
+        out[p + "views"] = np.asarray(s.views, np.float64).reshape(-1, 4, 4)
+        out[p + "meta"] = np.array([s.last_update, s.version])
+        out[p + "tracks"] = np.asarray(sorted(s.track_ids), np.int64)
+        for i, (area, crop) in enumerate(s.crops):
+            out[p + f"crop{i}_{area}"] = crop
+    return out
+
+
+def slots_from_arrays(arrays: dict[str, np.ndarray],
+                      labels: dict[str, dict[str, float]]) -> tuple[dict[int, SlotState], int]:
+    """The slots and next slot id ``slots_to_arrays`` wrote."""
+    slots = {}
+    sids = sorted({int(k[1:].split("_")[0]) for k in arrays if k.startswith("s") and k.endswith("_keys")})
+    for sid in sids:
+        p = f"s{sid}_"
+        lohi = arrays[p + "lohi"]
+        crops = sorted(
+            ((int(k.rsplit("_", 1)[1]), arrays[k]) for k in arrays if k.startswith(p + "crop")),
+            key=lambda c: -c[0],
+        )
+        meta = arrays[p + "meta"]
+        slots[sid] = SlotState(
+            slot_id=sid, keys=arrays[p + "keys"], sums=arrays[p + "sums"], color_sums=arrays[p + "csums"],
+            counts=arrays[p + "counts"], coarse=arrays[p + "coarse"], lo=lohi[0], hi=lohi[1],
+            frames=arrays[p + "frames"].tolist(), views=list(arrays[p + "views"]),
+            label_votes=dict(labels.get(str(sid), {})), crops=crops,
+            last_update=int(meta[0]), track_ids=set(arrays[p + "tracks"].tolist()), version=int(meta[1]),
+        )
+    return slots, int(arrays["next_id"][0])
 
 
 def _merge_voxels(keys, sums, color_sums, counts):
