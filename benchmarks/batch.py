@@ -198,28 +198,42 @@ def sharded_vs_serial(ray, library: AssetLibrary) -> dict:
 
 
 def assemble_time(dim: int, rows_list: tuple[int, ...] = (20_000, 40_000)) -> dict:
-    """Seconds to build the searchable index (HNSW over all rows and per category) from rows."""
+    """Seconds to assemble and save an index from rows (``from_embeddings`` + ``save``, what
+    the driver of a build does), and to build the HNSW search structures a mapping run
+    builds on its first query of a large index (over all rows and per category)."""
+    import tempfile
+
     from assetmap.retrieval import AssetIndex, IndexConfig
 
     rng = np.random.default_rng(0)
-    out = {}
+    out: dict[str, dict[int, float]] = {"assemble_and_save_s": {}, "first_query_hnsw_s": {}}
     for rows in rows_list:
         vecs = rng.normal(size=(rows, dim)).astype(np.float32)
         vecs /= np.linalg.norm(vecs, axis=1, keepdims=True)
         n_assets = rows // VIEWS_PER_ASSET
         row_asset = np.repeat(np.arange(n_assets), VIEWS_PER_ASSET)
         cats = [("chair", "table", "storage", "door", "other")[i % 5] for i in range(n_assets)]
+        ids = [f"a{i:06d}" for i in range(n_assets)]
+        meta = {"embedder": "geometric"}
+        with tempfile.TemporaryDirectory() as tmp:
+            t = time.perf_counter()
+            idx = AssetIndex(vecs, row_asset, ids, cats, meta, IndexConfig(threads=0), [f"h{i}" for i in ids])
+            idx.save(tmp)
+            out["assemble_and_save_s"][rows] = time.perf_counter() - t
         t = time.perf_counter()
-        AssetIndex(vecs, row_asset, [f"a{i}" for i in range(n_assets)], cats, {}, IndexConfig(threads=0))
-        out[rows] = time.perf_counter() - t
+        idx.search(vecs[0], 5)
+        for cat in sorted(set(cats)):
+            idx.search(vecs[0], 5, category=cat)
+        out["first_query_hnsw_s"][rows] = time.perf_counter() - t
     return out
 
 
-def project(core_s: dict[str, float], assemble: dict[int, float], task_overhead_s: float, shard_size: int) -> dict:
+def project(core_s: dict[str, float], assemble: dict[str, dict], task_overhead_s: float, shard_size: int) -> dict:
     rows = N_ASSETS * VIEWS_PER_ASSET
-    (n1, t1), (n2, t2) = sorted(assemble.items())
-    # HNSW construction grows like n log n: scale the larger measurement.
-    assemble_s = t2 * (rows * np.log(rows)) / (n2 * np.log(n2))
+    n_max, t_save = max(assemble["assemble_and_save_s"].items(), key=lambda kv: int(kv[0]))
+    assemble_s = t_save * rows / int(n_max)  # concatenation and file writes: linear in rows
+    n_max, t_hnsw = max(assemble["first_query_hnsw_s"].items(), key=lambda kv: int(kv[0]))
+    hnsw_s = t_hnsw * (rows * np.log(rows)) / (int(n_max) * np.log(int(n_max)))  # HNSW: ~n log n
     cores = NODES * CORES_PER_NODE
     n_tasks = -(-N_ASSETS // shard_size)
     out = {}
@@ -228,7 +242,8 @@ def project(core_s: dict[str, float], assemble: dict[int, float], task_overhead_
         total = embed_s + assemble_s + n_tasks * task_overhead_s
         out[name] = {"core_s_per_asset": t, "embed_s": float(embed_s), "assemble_s": float(assemble_s),
                      "driver_task_overhead_s": n_tasks * task_overhead_s, "total_s": float(total),
-                     "total_h": float(total / 3600), "meets_1h": bool(total < 3600)}
+                     "total_h": float(total / 3600), "meets_1h": bool(total < 3600),
+                     "first_query_hnsw_s_of_a_mapping_run": float(hnsw_s)}
     return out
 
 
@@ -286,9 +301,16 @@ def markdown(r: dict) -> str:
             "",
             f"Sharded build of the procedural library ({sv['assets']} assets, shards of 8, 2 local CPUs): "
             f"{sv['sharded_s']:.1f} s vs {sv['serial_s']:.1f} s serial in-process; identical index: "
-            f"{sv['identical']}. Assembling a searchable index from rows (HNSW over all rows + per category): "
-            + ", ".join(f"{int(k):,} rows {v:.1f} s" for k, v in ix["assemble_s"].items())
-            + f". Driver overhead per Ray task: {ix['task_overhead_s'] * 1000:.1f} ms.",
+            f"{sv['identical']}. Assembling and saving an index from rows: "
+            + ", ".join(f"{int(k):,} rows {v:.1f} s" for k, v in ix["assemble_s"]["assemble_and_save_s"].items())
+            + ". Driver overhead per Ray task: " + f"{ix['task_overhead_s'] * 1000:.1f} ms.",
+            "",
+            "Not part of the build, but paid by every mapping run on a large library: its first queries "
+            "build the HNSW search structures (over all rows and per category; the index file holds the "
+            "flat rows): " + ", ".join(f"{int(k):,} rows {v:.1f} s"
+                                       for k, v in ix["assemble_s"]["first_query_hnsw_s"].items())
+            + f", about {next(iter(ix['projection'].values()))['first_query_hnsw_s_of_a_mapping_run'] / 60:.0f} "
+            "min at 800,000 rows (n log n) on this machine.",
             "",
             "Projection assumptions: " + ix["assumptions"],
         ]
@@ -313,8 +335,8 @@ def bench_index(library: AssetLibrary, shard_size: int) -> dict:
     assumptions = (f"{N_ASSETS:,} assets x {VIEWS_PER_ASSET} views, {NODES} nodes x {CORES_PER_NODE} cores "
                    f"(one 1-CPU task per core), {EFFICIENCY:.0%} parallel efficiency, {shard_size} assets "
                    "per task, meshes read from shared storage at the per-asset times measured here (the "
-                   "read is inside them), the assembly on the driver scaled as n log n from the largest "
-                   "measurement; the embedder is the geometric default (an image embedder on GPUs has "
+                   "read is inside them), the assembly and save on the driver scaled linearly from the "
+                   "largest measurement; the embedder is the geometric default (an image embedder on GPUs has "
                    "other costs).")
     return {"per_asset": per_asset, "sharded_vs_serial": sharded, "assemble_s": assemble,
             "task_overhead_s": overhead, "projection": projection, "assumptions": assumptions,

@@ -69,6 +69,7 @@ def main() -> None:
         for kind in ("flat", "hnsw"):
             idx = AssetIndex(vecs[keep], rows[keep], ids, cats, {}, IndexConfig(kind=kind))
             idx.search(queries[0], 5)
+            idx.search(queries[0], 5, category="chair")  # search structures are built on first use
             t = time.perf_counter()
             for q in queries:
                 idx.search(q, 5)

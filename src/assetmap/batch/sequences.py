@@ -269,7 +269,8 @@ def run_batch(jobs: Sequence[SequenceJob], config: MapperConfig, ray_config: Ray
     if todo:
         library = AssetLibrary.load(assets)
         embedder = backends.build("embedder", config.retrieval.embedder, config, backends.BuildContext(library=library))
-        AssetIndex.update_cache(library, embedder, config.retrieval.index, embed_many=ray_embed_assets(ray_config))
+        if AssetIndex.stale_reason(library, embedder, config.retrieval.index) is not None:  # fresh: not even loaded
+            AssetIndex.update_cache(library, embedder, config.retrieval.index, embed_many=ray_embed_assets(ray_config))
     task = ray.remote(run_task).options(**ray_config.task_options())
     config_ref = ray.put(config)
     pending: dict[Any, SequenceJob] = {}

@@ -207,18 +207,33 @@ class AssetIndex:
         if len(self.asset_ids) == 0:
             raise ValueError("AssetIndex: the library is empty")
         self._views_per_asset = int(np.bincount(self.row_asset).max())
+        self._category_names = set(self.categories)
         if self.config.threads > 0:
             import faiss
 
             faiss.omp_set_num_threads(self.config.threads)
-        cats = np.asarray(self.categories)
-        for cat in sorted(set(self.categories)):
-            rows = np.flatnonzero(cats[self.row_asset] == cat)
-            # Each category gets its own FAISS index (flat, or approximate when large): a
-            # filtered query costs what an unfiltered one over that category would.
-            self._by_category[cat] = (rows, _make_faiss(np.ascontiguousarray(self.vectors[rows]), self.config))
+        # The FAISS search structures are built on first use (_whole, _category): building,
+        # refreshing and saving an index never pays for an HNSW it does not search.
+
+    def _whole(self):
+        """The FAISS index over all rows."""
         if self._faiss is None:
             self._faiss = _make_faiss(self.vectors, self.config)
+        return self._faiss
+
+    def _category(self, category: str) -> tuple[np.ndarray, object] | None:
+        """(rows, FAISS index over them) of one category, or None when it has no asset.
+
+        Each category gets its own FAISS index (flat, or approximate when large): a
+        filtered query costs what an unfiltered one over that category would.
+        """
+        if category not in self._by_category:
+            if category not in self._category_names:
+                return None
+            cats = np.asarray(self.categories)
+            rows = np.flatnonzero(cats[self.row_asset] == category)
+            self._by_category[category] = (rows, _make_faiss(np.ascontiguousarray(self.vectors[rows]), self.config))
+        return self._by_category[category]
 
     # -- building, saving, loading ------------------------------------------------------
 
@@ -432,7 +447,7 @@ class AssetIndex:
     @property
     def categories_set(self) -> set[str]:
         """The categories present in the index."""
-        return set(self._by_category)
+        return set(self._category_names)
 
     @property
     def dim(self) -> int:
@@ -451,12 +466,12 @@ class AssetIndex:
             raise ValueError(f"AssetIndex.search: k must be positive, got {k}")
         n_rows = min(len(self.vectors), k * self._views_per_asset)  # enough rows for k distinct assets
         if category is None:
-            sims, rows = self._faiss.search(q, n_rows)
+            sims, rows = self._whole().search(q, n_rows)
             sims, rows = sims[0], rows[0]
             ok = rows >= 0
             sims, rows = sims[ok], rows[ok]
         else:
-            entry = self._by_category.get(category)
+            entry = self._category(category)
             if entry is None:
                 return []
             cand, sub = entry
