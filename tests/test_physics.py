@@ -301,8 +301,8 @@ def test_bad_inputs_are_clear_errors(cfg, colliders, mesh_for):
         settle(ok, mesh_for, cfg, points_world=np.zeros((4, 2)), colliders=colliders)
     with pytest.raises(ValueError, match=r"object_points\[0\]: expected \(N, 3\)"):
         settle(ok, mesh_for, cfg, object_points={0: np.zeros((4, 2))}, colliders=colliders)
-    moved = SceneMap([make_object(0, "box_table", 0.0, 0.0, 0.05)])
-    with pytest.raises(ValueError, match=r"free_space for object 0: free_space must return \(256,\) bools"):
+    moved = SceneMap([make_object(0, "box_table", 0.0, 0.0, 0.0), make_object(1, "box_chair", 0.775, 0.0, 0.0)])
+    with pytest.raises(ValueError, match=r"free_space for object \d: free_space must return \(256,\) bools"):
         settle(moved, mesh_for, cfg, free_space=lambda p: np.zeros(3, bool), colliders=colliders)
     with pytest.raises(ValueError, match="unknown physics backend"):
         SettleConfig(backend="mujoco")

@@ -160,10 +160,10 @@ def test_heavy_cabinet_fitted_5_cm_into_the_floor_is_raised_onto_it(library, pla
     _assert_plausible(result)
 
 
-def _chair_in_cabinet(library, place, depth: float, yaw: float = 0.0) -> SceneMap:
+def _chair_in_cabinet(library, place, depth: float, yaw: float = 0.0, z: float = 0.0) -> SceneMap:
     """A cabinet at the origin and a chair ``depth`` into its +x side (yaw 0: back first)."""
     x = _half_x(library, "cabinet_00") + _half_x(library, "stacking_chair_00") - depth
-    return SceneMap([place(0, "cabinet_00", 0.0, 0.0), place(1, "stacking_chair_00", x, 0.0, 0.0, yaw)])
+    return SceneMap([place(0, "cabinet_00", 0.0, 0.0), place(1, "stacking_chair_00", x, 0.0, z, yaw)])
 
 
 def test_an_object_that_needs_more_than_the_cap_is_not_moved_but_re_ranked_or_dropped(library, place, cfg,
@@ -247,9 +247,9 @@ def test_objects_that_explode_in_the_rest_check_keep_their_pre_settling_pose(lib
 
 
 def test_moves_into_observed_free_space_or_out_of_the_room_are_refused(library, place, cfg, colliders):
-    # The chair is 6 cm into the cabinet; its cheapest way out is on towards +x, where
-    # the cameras saw nothing (free space) or the room ends.
-    scene = _chair_in_cabinet(library, place, 0.06, np.pi)
+    # The chair is 6 cm into the cabinet and 2 cm above the floor; its cheapest way out is
+    # on towards +x, where the cameras saw nothing (free space) or the room ends.
+    scene = _chair_in_cabinet(library, place, 0.06, np.pi, z=0.02)
     face = float(scene.objects[1].box.corners()[:, 0].max())
     free = settle(scene, library.mesh, cfg, colliders=colliders)
     assert free.record(1).translation_m > 0.03 and free.record(0).translation_m < 0.02
@@ -262,7 +262,11 @@ def test_moves_into_observed_free_space_or_out_of_the_room_are_refused(library, 
         result = settle(scene, library.mesh, cfg, colliders=colliders, **kwargs)
         rec = result.record(1)
         assert rec.status == Status.HELD and words in rec.reason
-        np.testing.assert_array_equal(result.scene_map.objects[1].T_world_object, scene.objects[1].T_world_object)
+        # Held where it was, but on the floor: resting on its support is not optional.
+        T, T0 = result.scene_map.objects[1].T_world_object, scene.objects[1].T_world_object
+        np.testing.assert_array_equal(T[:3, :3], T0[:3, :3])
+        np.testing.assert_array_equal(T[:2, 3], T0[:2, 3])
+        assert T[2, 3] == pytest.approx(0.0, abs=1e-9) and rec.translation_m == pytest.approx(0.02, abs=1e-9)
         motion = result.scene_map.objects[0].T_world_object[:3, 3] - scene.objects[0].T_world_object[:3, 3]
         assert motion[0] < -0.03  # the cabinet moved away from the chair instead
         assert result.after.max_penetration_m < 0.005

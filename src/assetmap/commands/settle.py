@@ -44,13 +44,12 @@ class Settle:
     """Also write map.usda with the referenced asset USDs copied under <out>/assets/."""
 
     def run(self) -> int:
-        import numpy as np
         from rich.table import Table
 
         from assetmap.assets.library import AssetLibrary
         from assetmap.console import console
         from assetmap.io.atomic import write_json
-        from assetmap.physics import SettleConfig, settle, walls_to_structure
+        from assetmap.physics import SettleConfig, settle
         from assetmap.types import SceneMap
 
         if not (self.assets / "catalog.json").is_file():
@@ -61,13 +60,9 @@ class Settle:
         cfg = SettleConfig(cache_dir=self.assets / ".collision", max_translation_m=self.max_translation_m,
                            max_rotation_deg=self.max_rotation_deg, drop_unresolved=self.drop_unresolved,
                            rest_check_s=self.rest_check_s, upright=self.upright, floor_z=floor_z)
-        structure = []
-        if self.walls and scene.metadata.get("walls") and scene.objects:
-            inside = np.array([o.box.center[:2] for o in scene.objects])
-            structure = walls_to_structure(scene.metadata["walls"], floor_z, self.wall_height_m, inside_xy=inside,
-                                           min_observations=self.wall_min_observations)
+        structure = map_walls(scene, self.wall_height_m, self.wall_min_observations) if self.walls else []
         slots = self.slots or self.map_json.parent / "slots.npz"
-        object_points = _object_points(scene, slots) if slots.is_file() else None
+        object_points = slot_points(scene, slots) if slots.is_file() else None
         result = settle(scene, library.mesh, cfg, structure, object_points=object_points)
         report = result.report()
         settled = result.scene_map
@@ -101,8 +96,22 @@ class Settle:
         return 0
 
 
-def _object_points(scene, slots_npz: Path) -> dict:
-    """Object id -> (N, 3) points of its slot (``provenance["slot_id"]``) from slots.npz."""
+def map_walls(scene, height_m: float = 2.5, min_observations: int = 2) -> list:
+    """The walls in a map's metadata as static colliders; each wall's room side is where
+    most of the map's objects are (a map.json alone has no camera positions)."""
+    import numpy as np
+
+    from assetmap.physics import walls_to_structure
+
+    if not scene.metadata.get("walls") or not scene.objects:
+        return []
+    inside = np.array([o.box.center[:2] for o in scene.objects])
+    return walls_to_structure(scene.metadata["walls"], float(scene.metadata.get("floor_z") or 0.0), height_m,
+                              inside_xy=inside, min_observations=min_observations)
+
+
+def slot_points(scene, slots_npz: Path) -> dict:
+    """Object id -> (N, 3) points of its slot (``provenance["slot_id"]``) from a run's slots.npz."""
     import numpy as np
 
     with np.load(slots_npz) as d:

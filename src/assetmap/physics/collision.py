@@ -260,7 +260,8 @@ class ColliderCache:
     def vertices(self, parts: ConvexParts) -> np.ndarray:
         """(V, 3) vertices of all convex parts of ``parts`` (asset frame, scale 1, metres)."""
         if parts.key not in self._vertices:
-            self._vertices[parts.key] = np.vstack([h.vertices for h in _read_parts(parts.path)])
+            lines = [ln[2:] for ln in Path(parts.path).read_text().splitlines() if ln.startswith("v ")]
+            self._vertices[parts.key] = np.array(" ".join(lines).split(), dtype=np.float64).reshape(-1, 3)
         return self._vertices[parts.key]
 
     def get(self, asset_id: str, mesh: trimesh.Trimesh) -> ConvexParts:

@@ -17,10 +17,10 @@
    Those objects are *unresolved*: ``settle_with_reranking`` hands them to the
    reconciliation (``rerank``) for another candidate, and what is still unresolved at
    the end is dropped, with the reason recorded.
-4. **Acceptance.** A settled pose is refused (the object is held at its pre-settling
-   pose, and the others settled around it) when it moves the object into observed free
-   space (``free_space``), out of the observed room (``room``) or off its observed
-   points.
+4. **Acceptance.** A settled pose is refused (the object is held where it was in x, y
+   and yaw, still resting on its support, and the others settled around it) when its
+   horizontal motion takes the object into observed free space (``free_space``), out of
+   the observed room (``room``) or off its observed points.
 5. **Rest check.** The settled scene is simulated under gravity (``rest_check_s``);
    objects that explode (faster than ``explosion_speed_mps``) or do not stay put are
    held at their pre-settling poses and the scene is settled again.
@@ -66,7 +66,7 @@ from assetmap.physics.protocol import (
     Structure,
     Wall,
 )
-from assetmap.physics.solve import SolverBody, SolverSettings, motion_metric, solve
+from assetmap.physics.solve import SolveOutcome, SolverBody, SolverSettings, motion_metric, solve
 from assetmap.types import MapObject, SceneMap
 
 log = logging.getLogger(__name__)
@@ -110,7 +110,9 @@ class Status(StrEnum):
     SETTLED = "settled"
     """At rest on its support, moved within the caps (possibly not at all)."""
     HELD = "held"
-    """Kept at its pre-settling pose: a static category, or a settled pose was refused."""
+    """Kept where it was: a static category or an object that exploded, at its
+    pre-settling pose; an object whose settled pose was refused, in x, y and yaw (it
+    still rests on its support)."""
     DROPPED = "dropped"
     """Removed from the map: a duplicate, or it could not be settled within the caps."""
 
@@ -402,8 +404,8 @@ def _normals(points: np.ndarray) -> np.ndarray:
         return np.zeros_like(points)
     _, idx = cKDTree(points).query(points, k=k)
     nb = points[idx] - points[idx].mean(axis=1, keepdims=True)
-    _, _, vt = np.linalg.svd(nb, full_matrices=False)
-    return vt[:, -1, :]
+    _, vecs = np.linalg.eigh(np.einsum("nki,nkj->nij", nb, nb))
+    return vecs[:, :, 0]  # the direction of least spread
 
 
 def _footprint(box: OrientedBox) -> Any:
@@ -576,6 +578,43 @@ class _Settler:
         return RestCheck(out.simulated_time_s, disp, rot, dict(out.max_speed_mps), cfg.rest_tolerance_m,
                          cfg.rest_tolerance_deg, cfg.explosion_speed_mps, out.wall_time_s)
 
+    def blame(self, outcome: SolveOutcome, queries: ContactQueries, bodies: Mapping[int, RigidBody],
+              objects: Mapping[int, MapObject], rank: Mapping[int, tuple]) -> dict[int, str]:
+        """The objects a solve could not settle within the caps, with the reason: those
+        whose support is out of reach, and of each pair still penetrating the one with
+        less evidence (a wall always wins), deepest pairs first."""
+        cfg = self.cfg
+        out = dict(outcome.failures)
+        needs = f"not freed within {cfg.max_translation_m:.2f} m / {cfg.max_rotation_deg:g} deg"
+        for c in sorted(outcome.conflicts, key=lambda c: (-c.depth_m, c.a, str(c.b))):
+            if c.a in out or (isinstance(c.b, int) and c.b in out):
+                continue
+            depth = _initial_depth(queries, bodies, outcome.T_world_object, c.a, c.b)
+            if isinstance(c.b, int):
+                lose, keep = (c.a, c.b) if rank[c.a] < rank[c.b] else (c.b, c.a)
+                out[lose] = f"{depth * 100:.0f} cm into object {keep} ({objects[keep].category}): {needs}"
+            else:
+                out[c.a] = f"{depth * 100:.0f} cm into a wall: {needs}"
+        return out
+
+    def refusals(self, ids: Sequence[int], bodies: Mapping[int, RigidBody], objects: Mapping[int, MapObject],
+                 outcome: SolveOutcome, points: Mapping[int, np.ndarray | None]) -> dict[int, str]:
+        """The objects whose settled poses are refused, with the reason. Only the
+        horizontal part of a motion is judged: resting on the support is physics, not a
+        choice."""
+        out = {}
+        for k in ids:
+            T0, T = bodies[k].T_world_object, outcome.T_world_object[k].copy()
+            T[2, 3] = T0[2, 3]
+            step = float(np.linalg.norm(T[:3, 3] - T0[:3, 3]))
+            turn = rotation_angle_deg(T0[:3, :3], T[:3, :3])
+            if step < _MOVED_M and turn < _MOVED_DEG:
+                continue
+            why = self.refusal(objects[k], T0, T, points[k])
+            if why:
+                out[k] = f"settled pose refused (a move of {step * 100:.1f} cm, {turn:.1f} deg): {why}"
+        return out
+
     # -- the round -----------------------------------------------------------------------
 
     def run(self, scene_map: SceneMap, measure_before: bool) -> _Round:
@@ -597,6 +636,7 @@ class _Settler:
 
         duplicates = self.duplicates(scene_map.objects, rank)
         held = {k: "static category" for k in ids if bodies[k].static}
+        fixed = set(held)  # held entirely; the others in ``held`` still rest on their support
         unresolved: dict[int, str] = {}
         metrics = {}
         for k in ids:
@@ -627,37 +667,17 @@ class _Settler:
                 active = [k for k in ids if k not in duplicates and k not in unresolved]
                 t0 = time.perf_counter()
                 outcome = solve([SolverBody(k, bodies[k].T_world_object, bodies[k].hull_vertices * bodies[k].scale,
-                                            metrics[k], fixed=k in held, static=bodies[k].static,
+                                            metrics[k], fixed=k in fixed, hold_xy=k in held,
+                                            static=bodies[k].static,
                                             ignored_structure=frozenset(walls_ignored[k]), evidence=rank[k][0])
                                  for k in active],
                                 queries, self.structure, settings)
                 t_solve += time.perf_counter() - t0
-                new = dict(outcome.failures)
-                for c in sorted(outcome.conflicts, key=lambda c: (-c.depth_m, c.a, str(c.b))):
-                    if c.a in new or (isinstance(c.b, int) and c.b in new):
-                        continue
-                    depth = _initial_depth(queries, bodies, outcome.T_world_object, c.a, c.b)
-                    needs = f"not freed within {cfg.max_translation_m:.2f} m / {cfg.max_rotation_deg:g} deg"
-                    if isinstance(c.b, int):
-                        lose, keep = (c.a, c.b) if rank[c.a] < rank[c.b] else (c.b, c.a)
-                        new[lose] = f"{depth * 100:.0f} cm into object {keep} ({objects[keep].category}): {needs}"
-                    else:
-                        new[c.a] = f"{depth * 100:.0f} cm into a wall: {needs}"
+                new = self.blame(outcome, queries, bodies, objects, rank)
                 if new:
                     unresolved.update(new)
                     continue
-                refused = {}
-                for k in active:
-                    if k in held:
-                        continue
-                    T0, T = bodies[k].T_world_object, outcome.T_world_object[k]
-                    if (np.linalg.norm(T[:3, 3] - T0[:3, 3]) < _MOVED_M
-                            and rotation_angle_deg(T0[:3, :3], T[:3, :3]) < _MOVED_DEG):
-                        continue
-                    why = self.refusal(objects[k], T0, T, points[k])
-                    if why:
-                        refused[k] = (f"settled pose refused (a move of {np.linalg.norm(T[:3, 3] - T0[:3, 3]) * 100:.1f} "
-                                      f"cm, {rotation_angle_deg(T0[:3, :3], T[:3, :3]):.1f} deg): {why}")
+                refused = self.refusals([k for k in active if k not in held], bodies, objects, outcome, points)
                 if refused:
                     held.update(refused)
                     continue
@@ -679,6 +699,7 @@ class _Settler:
                 if fresh and rest_rounds > 0:
                     rest_rounds -= 1
                     held.update(fresh)  # their pre-settling poses are kept; the others settle around them
+                    fixed.update(fresh)
                 else:
                     unresolved.update(bad)
                 log.warning("settling: rest check failed for objects %s", sorted(bad))
@@ -874,7 +895,7 @@ def settle_with_reranking(
         T = r.poses[k]
         records.append(ObjectRecord(
             object_id=k, asset_id=obj.asset_id, category=obj.category, status=status, reason=reason,
-            support=r.support.get(k, "") if status == Status.SETTLED else "", static=r.bodies[k].static,
+            support=r.support.get(k, "") if status != Status.DROPPED else "", static=r.bodies[k].static,
             translation_m=float(np.linalg.norm(T[:3, 3] - obj.T_world_object[:3, 3])),
             rotation_deg=rotation_angle_deg(obj.T_world_object[:3, :3], T[:3, :3]),
             reranked_from=reranked_from.get(k, []), rerank_reasons=rerank_reasons.get(k, []),

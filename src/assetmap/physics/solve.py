@@ -62,7 +62,9 @@ class SolverBody:
         vertices: (V, 3) collider vertices, asset frame, *scaled*, metres.
         metric: (3, 3) motion metric over (x m, y m, yaw rad): the cost of a motion dq is
             dq^T metric dq (see :func:`motion_metric`).
-        fixed: held where it is (a static category, or a move the caller refused).
+        fixed: held where it is (a static category, an object that exploded).
+        hold_xy: held in x, y and yaw (a horizontal move the caller refused), but still
+            put on its support.
         static: of a static category (a door, which sits in a wall: no wall contact).
         ignored_structure: indices of structure elements it does not collide with.
         evidence: how well observed it is (confidence x observed points; 0: unknown).
@@ -73,6 +75,7 @@ class SolverBody:
     vertices: np.ndarray
     metric: np.ndarray
     fixed: bool = False
+    hold_xy: bool = False
     static: bool = False
     ignored_structure: frozenset[int] = frozenset()
     evidence: float = 0.0
@@ -185,6 +188,8 @@ class _Solver:
         self.T = {b.key: b.T_world_object.copy() for b in bodies}
         self.T0 = {b.key: b.T_world_object.copy() for b in bodies}
         self.frozen = {b.key for b in bodies if b.fixed}
+        # Bodies that may only move vertically (onto their support).
+        self.level = {b.key for b in bodies if b.hold_xy and not b.fixed}
         self.minv = {b.key: np.linalg.inv(b.metric) for b in bodies}
         self.structure = list(structure)
         self.structure_aabb = [structure_aabb(s) for s in self.structure]
@@ -192,8 +197,10 @@ class _Solver:
         self.dependents: dict[int, list[int]] = {}
         self.failures: dict[int, str] = {}
         self.capped: set[int] = set()
+        self._aabb: dict[int, np.ndarray] = {}
         for k in self.keys:
             self.q.set_pose(k, self.T[k])
+            self._update_aabb(k)
 
     # -- geometry ----------------------------------------------------------------
 
@@ -201,12 +208,13 @@ class _Solver:
         T = self.T[k]
         return self.bodies[k].vertices @ T[:3, :3].T + T[:3, 3]
 
+    def _update_aabb(self, k: int) -> None:
+        v = self.world_vertices(k)
+        self._aabb[k] = np.array([v.min(0), v.max(0)])
+
     def aabbs(self) -> np.ndarray:
-        out = np.empty((len(self.keys), 2, 3))
-        for i, k in enumerate(self.keys):
-            v = self.world_vertices(k)
-            out[i, 0], out[i, 1] = v.min(0), v.max(0)
-        return out
+        """(N, 2, 3) axis-aligned bounds of the bodies at their current poses, in key order."""
+        return np.stack([self._aabb[k] for k in self.keys])
 
     def descendants(self, k: int) -> list[int]:
         out, todo = [], list(self.dependents.get(k, []))
@@ -232,6 +240,7 @@ class _Solver:
         for m in [k, *self.descendants(k)]:
             self.T[m] = T_new if m == k else G @ self.T[m]
             self.q.set_pose(m, self.T[m])
+            self._update_aabb(m)
 
     def _capped(self, k: int, T_new: np.ndarray) -> np.ndarray:
         s = self.s
@@ -361,12 +370,12 @@ class _Solver:
         for i, a in enumerate(self.keys):
             for j in np.nonzero(overlap[i, i + 1:])[0] + i + 1:
                 b = self.keys[j]
-                if not include_fixed and a in self.frozen and b in self.frozen:
+                if not include_fixed and self._still(a) and self._still(b):
                     continue
                 out.append((a, b))
             if self.bodies[a].static:
                 continue  # doors sit in walls
-            if not include_fixed and a in self.frozen:
+            if not include_fixed and self._still(a):
                 continue
             for s_idx, sb in enumerate(self.structure_aabb):
                 if s_idx in self.bodies[a].ignored_structure:
@@ -398,7 +407,11 @@ class _Solver:
         return np.array([direction[0], direction[1], _cross2(r, direction)])
 
     def _minv(self, k: int) -> np.ndarray:
-        return np.zeros((3, 3)) if k in self.frozen else self.minv[k]
+        return np.zeros((3, 3)) if self._still(k) else self.minv[k]
+
+    def _still(self, k: int) -> bool:
+        """Whether body k cannot move horizontally."""
+        return k in self.frozen or k in self.level
 
     def separate(self, a: int, b: int, c: ClosestPoint) -> None:
         depth = -c.distance_m
@@ -419,9 +432,9 @@ class _Solver:
         Ma, Mb = self._minv(a), self._minv(b)
         # The better-observed of the two yields only what the other cannot take.
         ea, eb = self.bodies[a].evidence, self.bodies[b].evidence
-        if ea > 0 and ea >= self.s.yield_ratio * eb and b not in self.frozen:
+        if ea > 0 and ea >= self.s.yield_ratio * eb and not self._still(b):
             Ma = np.zeros((3, 3))
-        elif eb > 0 and eb >= self.s.yield_ratio * ea and a not in self.frozen:
+        elif eb > 0 and eb >= self.s.yield_ratio * ea and not self._still(a):
             Mb = np.zeros((3, 3))
         w = float(Ja @ Ma @ Ja + Jb @ Mb @ Jb)
         if w <= 0:
