@@ -151,7 +151,6 @@ class _Assets:
         self.config = config
         self.rng = rng
         self.furniture = furniture
-        self.drawn: dict[str, int] = {"cad": 0, "heldout": 0}
 
     def _cad(self, role: str) -> list[FurnitureModel]:
         if self.furniture is None:
@@ -170,19 +169,13 @@ class _Assets:
             fams = ROLES[role][0]
             use_cad = bool(cad) and (not fams or self.rng.random() < self.config.cad_fraction)
             if use_cad:
-                model = cad[int(self.rng.integers(len(cad)))]
-                pick = _Pick(family="cad", category=model.category, label=model.label, asset_id=None,
-                             variant_of=None, params={"file": str(model.file.relative_to(self.furniture.root)),
-                                                      "licence": model.licence, "front_axis": model.front_axis,
-                                                      "role": model.role},
-                             mesh=model.mesh, glass=np.zeros(len(model.mesh.faces), bool), source=model.source)
+                pick = self.cad_pick(cad[int(self.rng.integers(len(cad)))])
             else:
                 name = fams[int(self.rng.integers(len(fams)))]
                 fam, fixed = _VARIANTS.get(name, (name, {}))
                 asset = heldout.sample_heldout(fam, self.rng, **{**fixed, **params})
                 pick = self.wrap(asset, f"heldout:{fam}")
             if max_height is None or pick.extents[2] <= max_height:
-                self.drawn["cad" if use_cad else "heldout"] += 1
                 return pick
         return None
 
@@ -198,12 +191,7 @@ class _Assets:
             colour = np.asarray(model.mesh.visual.face_colors, float)[:, :3].mean(axis=0)
             if np.linalg.norm(colour - avoid_rgb) < 50:
                 recess = max(recess, 0.04)
-            self.drawn["cad"] += 1
-            pick = _Pick(family="cad", category="door", label=model.label, asset_id=None, variant_of=None,
-                         params={"file": str(model.file.relative_to(self.furniture.root)), "licence": model.licence,
-                                 "front_axis": model.front_axis, "role": model.role},
-                         mesh=model.mesh, glass=np.zeros(len(model.mesh.faces), bool), source=model.source)
-            return pick, recess
+            return self.cad_pick(model), recess
         fams = ROLES["door"][0]
         fam = fams[int(self.rng.integers(len(fams)))]
         p = heldout.heldout_family(fam).sample_params(self.rng)
@@ -216,12 +204,17 @@ class _Assets:
         far = [c for c in palette if np.linalg.norm(np.asarray(c, float) - avoid_rgb) > 70]
         if np.linalg.norm(np.asarray(p["color_leaf"], float) - avoid_rgb) < 70 and far:
             p["color_leaf"] = list(far[int(self.rng.integers(len(far)))])
-        self.drawn["heldout"] += 1
         return self.wrap(heldout.generate_heldout(fam, p), f"heldout:{fam}"), offset
 
     def clutter(self, kind: str) -> _Pick:
         """Procedural clutter (plants, bins, boxes): not library assets."""
         return self.wrap(procedural.generate_clutter(kind, self.rng), f"clutter:{kind}")
+
+    def cad_pick(self, model: FurnitureModel) -> _Pick:
+        params = {"file": model.file.relative_to(self.furniture.root).as_posix(), "licence": model.licence,
+                  "front_axis": model.front_axis, "role": model.role}
+        return _Pick(family="cad", category=model.category, label=model.label, asset_id=None, variant_of=None,
+                     params=params, mesh=model.mesh, glass=np.zeros(len(model.mesh.faces), bool), source=model.source)
 
     @staticmethod
     def wrap(asset: procedural.ProceduralAsset, source: str) -> _Pick:
@@ -1117,9 +1110,9 @@ def _rotate(scene: Scene, yaw: float) -> None:
         op.center, op.normal = R[:2, :2] @ op.center, R[:2, :2] @ op.normal
 
 
-def _assemble(b: _Builder, seed: int) -> Scene:
+def _assemble(b: _Builder, seed: int, structure: bool) -> Scene:
+    """The scene of a drawn layout; its building is made only when ``structure`` (the checks do not need it)."""
     lay = b.layout
-    structure = _structure(b)
     openings = [WallOpening(kind, (e.point(a) + e.point(c)) / 2, e.normal, c - a) for e, a, c, kind, _ in lay.openings]
     for p in b.passages:
         (x0, y0, x1, y1) = p.polygon.bounds
@@ -1130,8 +1123,8 @@ def _assemble(b: _Builder, seed: int) -> Scene:
         if not room.contains(shapely.Point(centre + normal * 0.5)):
             normal = -normal
         openings.append(WallOpening("doorway", centre, normal, max(x1 - x0, y1 - y0)))
-    return Scene(name=b.kind, seed=seed, floorplan=lay.floorplan, objects=lay.objects, structure=structure,
-                 openings=openings, wall_height_m=b.H)
+    return Scene(name=b.kind, seed=seed, floorplan=lay.floorplan, objects=lay.objects,
+                 structure=_structure(b) if structure else [], openings=openings, wall_height_m=b.H)
 
 
 def make_unseen_scene(kind: str, seed: int, config: UnseenConfig | None = None) -> Scene:
@@ -1156,7 +1149,7 @@ def make_unseen_scene(kind: str, seed: int, config: UnseenConfig | None = None) 
                 raise ValueError(msg)
             log.warning("%s; furnishing with held-out procedural models only", msg)
     kind_id = UNSEEN_KINDS.index(kind) + 11
-    best: tuple[int, Scene, _Builder, list[str]] | None = None
+    best: tuple[int, _Builder, list[str]] | None = None
     for attempt in range(config.max_attempts):
         rng = np.random.default_rng([int(seed), kind_id, attempt])
         try:
@@ -1165,16 +1158,16 @@ def make_unseen_scene(kind: str, seed: int, config: UnseenConfig | None = None) 
             log.debug("%s seed %d attempt %d: %s", kind, seed, attempt, e)
             continue
         _furnish(b)
-        scene = _assemble(b, seed)
-        problems = _problems(scene, b)
-        if best is None or len(problems) < len(best[3]):
-            best = (attempt, scene, b, problems)
+        problems = _problems(_assemble(b, seed, structure=False), b)
+        if best is None or len(problems) < len(best[2]):
+            best = (attempt, b, problems)
         if not problems:
             break
         log.debug("%s seed %d attempt %d rejected: %s", kind, seed, attempt, "; ".join(problems))
     if best is None:
         raise RuntimeError(f"{kind} seed {seed}: no floor plan could be drawn")
-    attempt, scene, b, problems = best
+    attempt, b, problems = best
+    scene = _assemble(b, seed, structure=True)
     if problems:
         log.warning("%s seed %d: no layout passed every check in %d attempts; using attempt %d (%s)", kind, seed,
                     config.max_attempts, attempt, "; ".join(problems))
