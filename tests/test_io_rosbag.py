@@ -77,10 +77,13 @@ def write_bag(
     path: Path, *, ros1: bool = False, n: int = 8, fps: float = 5.0, rgb: str = "rgb8",
     depth: str = "16UC1", depth_offset: float = 0.004, poses: str = "tf", realsense: bool = False,
     depth_units: float = 0.001, info: bool = True, half_depth: bool = False, storage: str = "sqlite3",
+    depth_fn=None,
 ) -> Path:
     """A small bag: colour + depth at ``fps``, camera info, TF tree map->odom->base->optical.
 
     ``storage``: the ROS 2 storage plugin, ``"sqlite3"`` (.db3) or ``"mcap"``.
+    ``depth_fn(k, t_rel)``: (H, W) metres of depth message ``k`` at ``t_rel`` seconds
+    after the start (default: a plane at 1 + 0.1 k m).
     """
     from rosbags.typesys import Stores, get_typestore
 
@@ -177,7 +180,7 @@ def write_bag(
                                                  step=W * 3, data=np.ascontiguousarray(data).ravel())
             w(c_rgb, t, msg)
             td = t + depth_offset
-            dm = depth_m(k)
+            dm = depth_m(k) if depth_fn is None else depth_fn(k, td - t0)
             if half_depth:
                 dm = np.full((Kd.height, Kd.width), 1.0 + 0.1 * k, np.float32)
             if depth == "16UC1":

@@ -302,8 +302,9 @@ class FolderSequenceWriter:
         return self.out_dir
 
     def abort(self, reason: str = "") -> Path:
-        """Stop after a failure: ``sequence.json`` lists the frames whose images are all on
-        disk, stays ``"complete": false`` and records ``reason`` under ``"error"``.
+        """Stop after a failure: ``sequence.json`` lists the frames up to the first one
+        whose images are not all on disk, stays ``"complete": false`` and records
+        ``reason`` under ``"error"``.
 
         Readers refuse such a sequence unless given ``allow_incomplete=True``.
         """
@@ -324,6 +325,8 @@ class FolderSequenceWriter:
         try:
             for line in read_text(journal, "journal").splitlines():
                 entry = json.loads(line)
+                if entry.get("index") != len(stored):
+                    break  # a background write failed before this frame: the sequence ends there
                 entry.pop("T_world_cam_gt", None)
                 stored.append(entry)
         except ValueError:  # a cut line: keep the journal, the reader recovers from it

@@ -55,7 +55,7 @@ _ONE = 20
 
 # Common depth scales, with a name for the error message.
 _PER_METRE_NAMES = {1.0: "metres", 100.0: "centimetres", 1000.0: "millimetres",
-                    4000.0: "quarter millimetres", 5000.0: "TUM's 1/5000 m", 10000.0: "0.1 mm"}
+                    5000.0: "TUM's 1/5000 m", 10000.0: "0.1 mm"}
 
 
 def check_depth_units(depth_m: np.ndarray, where: str, fix: str = "the depth scale") -> None:
@@ -136,6 +136,7 @@ class DepthUnitCheck:
         self.floor_ratios: list[float] = []
         self.motion_scores = np.zeros(len(CORRECTIONS))
         self.n_pairs = 0
+        self._pair_peaks: list[float] = []
         self._keyframes: list[tuple[np.ndarray, np.ndarray, int]] = []
         self._medians: list[float] = []
         self._motion_frames: set[int] = set()
@@ -177,6 +178,7 @@ class DepthUnitCheck:
             if gain.max() >= 0.1:
                 self.motion_scores += gain
                 self.n_pairs += 1
+                self._pair_peaks.append(float(CORRECTIONS[int(np.argmax(gain))]))
                 self._motion_frames |= {i_prev, frame.index}
         self._keyframes = [*self._keyframes[-1:], (frame.T_world_cam.copy(), frame.depth_m.copy(), frame.index)]
 
@@ -187,8 +189,13 @@ class DepthUnitCheck:
         s = self.motion_scores
         k = int(np.argmax(s))
         c = _refine_peak(s, k)
-        wrong = abs(math.log(c)) > math.log(REFUSE_FACTOR) and s[k] >= 2.0 * max(s[_ONE], 0.0) and s[k] / self.n_pairs >= 0.1
         ok = abs(math.log(c)) <= math.log(AGREE_FACTOR)
+        # Refusing needs more: three pairs, two thirds of them peaking near the pooled
+        # peak on their own, and that peak clearly above the read scale's agreement (a
+        # pose error, odometry drift or a moving object spoils one pair, not most).
+        agree = sum(abs(math.log(p / c)) <= math.log(1.6) for p in self._pair_peaks)
+        wrong = (self.n_pairs >= 3 and abs(math.log(c)) > math.log(REFUSE_FACTOR) and agree >= 2 * self.n_pairs / 3
+                 and s[k] >= 1.5 * max(s[_ONE], 0.02 * self.n_pairs) and s[k] / self.n_pairs >= 0.1)
         return c, wrong, ok
 
     def _floor_estimate(self) -> tuple[float, bool, bool]:
@@ -235,9 +242,9 @@ class DepthUnitCheck:
             likely, unit = _snap(self.scale * ratio, _PER_METRE_NAMES), "units per metre"
             name = _PER_METRE_NAMES.get(likely, "")
         else:
-            inv = _snap(1.0 / (self.scale / ratio), _PER_METRE_NAMES)
-            likely, unit = 1.0 / inv, "m per unit"
-            name = _PER_METRE_NAMES.get(inv, "")
+            inv = _snap(ratio / self.scale, _PER_METRE_NAMES)
+            likely = 1.0 / inv if inv in _PER_METRE_NAMES else float(f"{self.scale / ratio:.2g}")
+            unit, name = "m per unit", _PER_METRE_NAMES.get(inv, "")
         return (
             f"{self.where}: depth looks {factor:.1f}x too {'small' if ratio < 1 else 'large'} "
             f"(median {med:.2f} m over {len(self._medians)} frames, up to frame {frame.index}) for {evidence}; "
@@ -295,16 +302,24 @@ def motion_scores(
 
 def _agreement(P: np.ndarray, c: np.ndarray, depth_b: np.ndarray, K) -> np.ndarray:
     """(C,) fraction of the points ``P`` (C, N, 3) (B's camera frame) that meet B's depth
-    times ``c`` (C, 1)."""
+    times ``c`` (C, 1), B's depth interpolated bilinearly where its 4 neighbours agree."""
     z = P[..., 2]
     ok = z > 0.05
     with np.errstate(divide="ignore", invalid="ignore"):
-        ub = np.rint(P[..., 0] / z * K.fx + K.cx)
-        vb = np.rint(P[..., 1] / z * K.fy + K.cy)
-    ok &= (ub >= 0) & (ub < K.width) & (vb >= 0) & (vb < K.height)
-    db = np.zeros(z.shape)
-    db[ok] = depth_b[vb[ok].astype(np.int64), ub[ok].astype(np.int64)]
-    db *= c
+        x = P[..., 0] / z * K.fx + K.cx
+        y = P[..., 1] / z * K.fy + K.cy
+    ok &= (x >= 0) & (x < K.width - 1) & (y >= 0) & (y < K.height - 1)
+    x0, y0 = np.floor(np.where(ok, x, 0)).astype(np.int64), np.floor(np.where(ok, y, 0)).astype(np.int64)
+    fx_, fy_ = np.where(ok, x, 0) - x0, np.where(ok, y, 0) - y0
+    d00, d01 = depth_b[y0, x0], depth_b[y0, x0 + 1]
+    d10, d11 = depth_b[y0 + 1, x0], depth_b[y0 + 1, x0 + 1]
+    lo = np.minimum(np.minimum(d00, d01), np.minimum(d10, d11))
+    hi = np.maximum(np.maximum(d00, d01), np.maximum(d10, d11))
+    # Across a depth edge, interpolation would invent a surface: use the nearest pixel.
+    smooth = (lo > 0) & (hi - lo < 0.05 * hi)
+    bil = (d00 * (1 - fx_) + d01 * fx_) * (1 - fy_) + (d10 * (1 - fx_) + d11 * fx_) * fy_
+    near = np.where(fy_ < 0.5, np.where(fx_ < 0.5, d00, d01), np.where(fx_ < 0.5, d10, d11))
+    db = np.where(smooth, bil, near) * c
     good = ok & (db > 0) & (np.abs(z - db) < np.maximum(0.03 * z, 0.02))
     return good.sum(axis=1) / z.shape[1]
 
