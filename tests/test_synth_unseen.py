@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from shapely import distance as shp_distance
 from shapely import points
-from shapely.geometry import Point
+from shapely.geometry import Point, Polygon
 
 from assetmap.assets import heldout, procedural
 from assetmap.assets.shared_furniture import (
@@ -328,6 +328,8 @@ def test_trajectory_is_clear_and_sees_every_object(kind):
     assert shp_distance(scene.floorplan.exterior, p).min() > 0.3
     for fp in scene.obstacle_footprints():
         assert shp_distance(fp, p).min() > 0.3
+    for room in scene.metadata["rooms"]:  # the robot walks through every room
+        assert any(Polygon(room["polygon"]).contains(q) for q in p), room["kind"]
     counts = _visibility(scene, traj)
     far = []
     for o in scene.objects:

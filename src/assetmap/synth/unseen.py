@@ -1173,7 +1173,9 @@ def make_unseen_scene(kind: str, seed: int, config: UnseenConfig | None = None) 
                     config.max_attempts, attempt, "; ".join(problems))
     yaw = float(np.random.default_rng([int(seed), kind_id, 999]).uniform(-math.pi, math.pi)) if config.random_yaw else 0.0
     rooms_meta = [{"index": r.index, "kind": r.kind, "area_m2": round(float(r.polygon.area), 2), "floor": r.floor,
-                   "band": None if r.band is None else r.band[0], "accent_wall": r.accent is not None}
+                   "band": None if r.band is None else r.band[0], "accent_wall": r.accent is not None,
+                   "polygon": np.round(np.asarray(affinity.rotate(r.polygon, yaw, origin=(0.0, 0.0), use_radians=True)
+                                                  .exterior.coords)[:-1], 4).tolist()}
                   for r in b.rooms]
     _rotate(scene, yaw)
     sources: dict[str, int] = {}
