@@ -304,11 +304,12 @@ def markdown(results: dict) -> str:
             lines.append(f"| reordering vs the LLM's order, 8-20 waypoints ({kind}) | >= 20 % shorter on average | "
                          f"{np.mean(vals) * 100:.1f} % shorter (mean of {len(vals)} tours) |")
     t = results["timing_100m2"]
-    lines.append(f"| planning time, {t['room_free_m2']:.0f} m^2 free at {t['cell_m']} m | < 2 s | "
+    lines.append(f"| planning time, 10 x 10 m room ({t['room_free_m2']:.0f} m^2 free) at {t['cell_m']} m | < 2 s | "
                  f"{t['llm_20_waypoints_s']['total_without_llm']:.2f} s (20 LLM waypoints), "
                  f"{t['coverage_s']['total_without_llm']:.2f} s (coverage tour) |")
     lines += ["", "## Baseline tours and the LLM's lattice tour, driven in the synthetic worlds", "",
-              "| scene | tour | waypoints (rejected) | path m | free floor observed | backtracking | collisions | min clearance m | planning s |",
+              "| scene | tour | waypoints (rejected) | path m | free floor observed | backtracking | collisions "
+              "(box footprints) | min clearance m | planning s |",
               "|---|---|---|---|---|---|---|---|---|"]
     for name, s in sc.items():
         rows = [("coverage (`--llm none`)", s["coverage"]), ("visit every chair", s["object_goal"]),
@@ -317,7 +318,7 @@ def markdown(results: dict) -> str:
         for label, r in rows:
             sim = r.get("simulation")
             simcols = (f"{sim['observed_fraction'] * 100:.1f} % | {sim['backtracking_share'] * 100:.1f} % | "
-                       f"{sim['collisions']} | {sim['min_clearance_m']:.2f}") if sim else "- | - | - | -"
+                       f"{sim['collisions']} ({sim['box_collisions']}) | {sim['min_clearance_m']:.2f}") if sim else "- | - | - | -"
             lines.append(f"| {name} | {label} | {r['waypoints']} ({r['rejected']}) | {r['path_length_m']:.1f} | "
                          f"{simcols} | {r['planning_s']:.2f} |")
     lines += ["", "## Canned LLM tours: path length in the given order vs reordered (mean over 5 tours)", "",
@@ -330,6 +331,9 @@ def markdown(results: dict) -> str:
                     lines.append(f"| {name} | {n} | {kind} | {np.mean([r['given_m'] for r in rs]):.1f} | "
                                  f"{np.mean([r['reordered_m'] for r in rs]):.1f} | "
                                  f"{np.mean([r['shorter'] for r in rs]) * 100:.1f} % |")
+    lines += ["", "Collisions: path samples (every 5 cm) closer than the robot radius (0.30 m, 2 cm tolerance) to the "
+              "ground-truth geometry below robot height (0.8 m) or outside the floor plan; in brackets, against the "
+              "objects' whole box footprints. Min clearance: to the geometry below robot height.", ""]
     lines += ["", "Each canned tour also carries three bad waypoints (inside a table, inside a wall, NaN): "
               "the first two are moved to the nearest valid cell within 1 m, NaN is rejected.", ""]
     meta = results["meta"]

@@ -165,6 +165,16 @@ def test_segment_cells_is_a_supercover(grid):
     # A diagonal through cell corners touches the four cells around each corner.
     cells = {tuple(c) for c in segment_cells(grid, (x0 + 0.5 * C, y0 + 0.5 * C), (x0 + 2.5 * C, y0 + 2.5 * C))}
     assert {(0, 0), (1, 1), (2, 2), (0, 1), (1, 0), (1, 2), (2, 1)} <= cells
+    # Float noise at a corner crossing (origin and cell not exact in binary) adds only the
+    # cells around that corner.
+    from assetmap.planning.grid import OccupancyGrid
+
+    odd = OccupancyGrid(np.array([4.0, -5.15]), 0.05, grid.free, grid.blocked, grid.clearance_m, 0.3,
+                        grid.object_id, grid.wall_id, grid.observed_obstacle)
+    for i, j in [(426, 103), (17, 41), (3, 88)]:
+        a, b = odd.xy_of(np.array([[i, j], [i + 1, j + 1]]))
+        got = segment_cells(odd, a, b)
+        assert got[:, 0].min() >= i and got[:, 0].max() <= i + 1 and got[:, 1].min() >= j and got[:, 1].max() <= j + 1
     # Every cell a densely sampled segment passes through is in the set.
     rng = np.random.default_rng(2)
     for _ in range(20):

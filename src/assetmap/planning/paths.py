@@ -114,9 +114,11 @@ def segment_cells(grid: OccupancyGrid, a: np.ndarray, b: np.ndarray) -> np.ndarr
     for k in range(2):
         edge = np.abs(mids[:, k] - np.round(mids[:, k])) < 1e-9
         if edge.any():
-            q = np.floor(mids[edge]).astype(np.int64)
-            q[:, k] -= 1
-            cells.append(q)
+            line = np.round(mids[edge, k]).astype(np.int64)
+            for side in (line - 1, line):
+                q = np.floor(mids[edge]).astype(np.int64)
+                q[:, k] = side
+                cells.append(q)
     # A crossing through a cell corner touches all four cells around it (an end point on a
     # corner counts only in the cell that holds it, as the waypoint checks count it).
     p = pa + t[:, None] * d

@@ -10,8 +10,9 @@ seen (glass shows no depth, as on a real depth camera).
 Reported against the scene's ground truth: the share of the free floor (floor plan
 minus every object footprint) observed, the path length, backtracking (the share of
 the path, sampled every 5 cm, that re-enters a ``revisit_cell_m`` cell it had left
-before), and collisions (path samples closer than the robot radius to a ground-truth
-object footprint or outside the floor plan).
+before), and collisions (path samples closer than the robot radius to ground-truth
+object geometry below robot height, or outside the floor plan; ``box_collisions``
+counts them against the objects' whole box footprints instead, a stricter measure).
 """
 
 from __future__ import annotations
@@ -45,6 +46,8 @@ class SimulationConfig:
     """Cell side for backtracking, metres."""
     robot_radius_m: float = 0.3
     """Radius of the robot for collisions, metres."""
+    robot_height_m: float = 0.8
+    """Height of the robot: only object geometry below it can be hit, metres."""
     collision_tolerance_m: float = 0.02
     """A path sample closer than robot_radius_m - this to an obstacle collides, metres."""
 
@@ -61,6 +64,7 @@ class SimulationReport:
     collisions: int
     collision_length_m: float
     min_clearance_m: float
+    box_collisions: int
     frames: int
 
     def to_dict(self) -> dict:
@@ -147,6 +151,25 @@ def free_floor(scene, cell_m: float) -> tuple[np.ndarray, np.ndarray]:
     return origin, free
 
 
+def _footprint_below(obj, height_m: float):
+    """The floor-plane shadow of an object's mesh below ``height_m`` (a shapely geometry), or None."""
+    import trimesh
+    from shapely import polygons, unary_union
+
+    mesh = obj.mesh_world()
+    part = trimesh.intersections.slice_mesh_plane(mesh, plane_normal=[0, 0, -1], plane_origin=[0, 0, height_m])
+    if part is None or len(part.faces) == 0:
+        return None
+    tri = np.asarray(part.vertices)[np.asarray(part.faces)][:, :, :2]
+    area = np.abs(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]))
+    tri = tri[area > 1e-10]
+    if not len(tri):  # only vertical faces: their edges are the shadow
+        from shapely import MultiPoint
+
+        return MultiPoint(np.asarray(part.vertices)[:, :2]).convex_hull
+    return unary_union(polygons(tri)).buffer(0)
+
+
 def simulate_coverage(scene, path_xy: np.ndarray, waypoint_index: list[int], waypoint_yaw: list[float],
                       camera: CameraModel | None = None, config: SimulationConfig | None = None) -> SimulationReport:
     """Drive a plan through a synthetic scene and measure coverage, backtracking and collisions.
@@ -194,15 +217,22 @@ def simulate_coverage(scene, path_xy: np.ndarray, waypoint_index: list[int], way
     free_m2 = float(free.sum() * area)
     observed_m2 = float((seen & free).sum() * area)
 
-    # Collisions against the ground truth: object footprints and everything outside the floor plan.
+    # Collisions against the ground truth: the objects' geometry below robot height and
+    # everything outside the floor plan (and, stricter, the objects' whole box footprints).
     minx, miny, maxx, maxy = scene.floorplan.bounds
     outside = shapely_box(minx - 5, miny - 5, maxx + 5, maxy + 5).difference(scene.floorplan)
-    obstacles = unary_union([outside, *scene.obstacle_footprints()])
     samples = _resample(np.asarray(path_xy, float).reshape(-1, 2), 0.05)
-    clearance = shapely.distance(obstacles, shapely.points(samples))
-    inside = shapely.contains_xy(obstacles, samples[:, 0], samples[:, 1])
-    clearance = np.where(inside, 0.0, clearance)
-    hits = clearance < cfg.robot_radius_m - cfg.collision_tolerance_m
+    low = [fp for o in scene.objects if (fp := _footprint_below(o, cfg.robot_height_m)) is not None]
+
+    def clearance_to(geoms: list) -> np.ndarray:
+        obstacles = unary_union(geoms)
+        d = shapely.distance(obstacles, shapely.points(samples))
+        return np.where(shapely.contains_xy(obstacles, samples[:, 0], samples[:, 1]), 0.0, d)
+
+    limit = cfg.robot_radius_m - cfg.collision_tolerance_m
+    clearance = clearance_to([outside, *low])
+    hits = clearance < limit
+    box_hits = clearance_to([outside, *scene.obstacle_footprints()]) < limit
     from assetmap.planning.paths import polyline_length
 
     return SimulationReport(
@@ -212,5 +242,6 @@ def simulate_coverage(scene, path_xy: np.ndarray, waypoint_index: list[int], way
         backtracking_share=backtracking_share(path_xy, cfg.revisit_cell_m),
         collisions=int(hits.sum()), collision_length_m=float(hits.sum() * 0.05),
         min_clearance_m=float(clearance.min()) if len(clearance) else math.inf,
+        box_collisions=int(box_hits.sum()),
         frames=len(poses),
     )
