@@ -208,8 +208,11 @@ class FolderSequenceWriter:
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: object) -> None:
         if exc_type is None:
             self.close()
-        else:
+            return
+        try:
             self.abort(f"{exc_type.__name__}: {exc}" if str(exc) else exc_type.__name__)
+        except Exception as e:  # keep the original error; sequence.json already says incomplete
+            log.error("%s: could not record the failure (%s); the sequence stays marked incomplete", self.out_dir, e)
 
     def __len__(self) -> int:
         return len(self._frames)
