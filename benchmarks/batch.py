@@ -53,7 +53,7 @@ NODES = 32
 CORES_PER_NODE = 16
 EFFICIENCY = 0.8  # stragglers, scheduling, shared-storage reads
 VIEWS_PER_ASSET = 8
-PARTS = ("batch_vs_serial", "startup", "index")
+PARTS = ("batch_vs_serial", "startup", "index")  # measured parts; batch_vs_serial_runs keeps the history
 
 
 def loadavg() -> list[float]:
@@ -269,11 +269,11 @@ def markdown(r: dict) -> str:
     if "batch_vs_serial" in r:
         b = r["batch_vs_serial"]
         lines += [
-            f"| batch of {b['sequences']} sequences ({r['meta']['frames']} frames each) vs serial `assetmap run` | "
+            f"| batch of {b['sequences']} sequences ({b['frames']} frames each) vs serial `assetmap run` | "
             f"{b['speedup']:.2f}x ({b['serial_s']:.0f} s -> {b['batch_s']:.0f} s) | >= 1.7x | "
             f"{b['loadavg']['before']} -> {b['loadavg']['after']} |",
             f"| batch maps equal serial maps (map.json bytes) | {b['maps_identical']} | yes | |",
-            f"| peak memory of one `assetmap run` ({r['meta']['frames']} frames) | {b['peak_rss_mb_of_a_run']:.0f} MB "
+            f"| peak memory of one `assetmap run` ({b['frames']} frames) | {b['peak_rss_mb_of_a_run']:.0f} MB "
             "| (sets --memory-gb-per-task) | |",
         ]
     if "startup" in r:
@@ -286,6 +286,17 @@ def markdown(r: dict) -> str:
             lines.append(f"| 100,000-asset index, 32 nodes, core-s/asset of {name} | {p['total_h'] * 60:.1f} min "
                          f"(embed {p['embed_s'] / 60:.1f} min + assemble {p['assemble_s'] / 60:.1f} min) | < 1 h | "
                          f"{ix['loadavg']['before']} |")
+    if len(r.get("batch_vs_serial_runs", [])) > 1:
+        lines += ["", "## Batch vs serial, recent runs", "",
+                  "The spread is the shared machine's. A likely reason: at a load average well above "
+                  "the 2 cores, every runnable thread gets a similar share of them, so the batch's two "
+                  "1-thread tasks get about what one multi-threaded serial run gets.", "",
+                  "| date | frames | serial s | batch s | speedup | load average before -> after |",
+                  "|---|---|---|---|---|---|"]
+        lines += [f"| {h['date']} | {h['frames']} | {h['serial_s']:.0f} | {h['batch_s']:.0f} | {h['speedup']:.2f}x | "
+                  f"{h['loadavg']['before']} -> {h['loadavg']['after']} |" for h in r["batch_vs_serial_runs"]]
+    if "index" in r:
+        ix = r["index"]
         lines += [
             "",
             "## Index build",
@@ -366,10 +377,13 @@ def main() -> None:
 
     previous = json.loads((OUT / "batch.json").read_text()) if (OUT / "batch.json").exists() else {}
     result = {k: previous[k] for k in PARTS if k in previous and k not in args.only}
+    history = previous.get("batch_vs_serial_runs", [])
     if "batch_vs_serial" in args.only:
         print("batch vs serial ...", flush=True)
-        result["batch_vs_serial"] = bench_batch_vs_serial(lib_dir, seqs)
+        result["batch_vs_serial"] = bench_batch_vs_serial(lib_dir, seqs) | {"frames": args.frames}
+        history.append(result["batch_vs_serial"] | {"date": time.strftime("%Y-%m-%d %H:%M")})
         print(json.dumps(result["batch_vs_serial"]), flush=True)
+    result["batch_vs_serial_runs"] = history[-10:]  # the machine is shared: keep the spread of recent runs
     if "startup" in args.only:
         print("start-up overhead ...", flush=True)
         result["startup"] = bench_startup(lib_dir, short, args.repeats)
@@ -381,7 +395,7 @@ def main() -> None:
     result = {"schema": "assetmap.bench.batch/1",
               "meta": {"machine": platform.platform(), "python": platform.python_version(), "cpus": os.cpu_count(),
                        "ray": ray_module.__version__, "frames": args.frames, "startup_frames": args.startup_frames},
-              **{k: result[k] for k in PARTS if k in result}}
+              **{k: result[k] for k in (*PARTS, "batch_vs_serial_runs") if k in result}}
     OUT.mkdir(exist_ok=True)
     write_json(OUT / "batch.json", result)
     md = markdown(result)

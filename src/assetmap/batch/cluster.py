@@ -38,9 +38,9 @@ class RayConfig:
     cpus_per_task: float = 1.0
     """CPUs each task reserves; its OpenMP/BLAS thread pools get as many threads (at least 1)."""
     memory_gb_per_task: float = 2.0
-    """Memory each task reserves, GiB (mapping a 12-frame synthetic sequence peaks near
-    0.45 GiB; long real recordings need more). Ray schedules no more tasks on a node
-    than its memory holds."""
+    """Memory each task reserves, GiB (`assetmap run` of a 40-frame synthetic sequence peaks
+    near 0.55 GB; long real recordings need more). Ray starts no more tasks on a node than
+    its memory holds."""
     max_retries: int = 2
     """Retries of a task whose worker died (killed, out of memory, node lost) or that raised
     an OSError (shared storage); bad input (ValueError) is reported at once, not retried."""
