@@ -191,6 +191,13 @@ def test_rerun_skips_finished_runs_and_reports_a_bad_sequence(batch_run, sequenc
     out = tmp_path / "rerun"
     shutil.copytree(batch_run[0], out)  # keeps the mtimes; the other tests keep their copy
     stamps = {s.name: (out / s.name / "map.json").stat().st_mtime_ns for s in sequences}
+    # Every run finished: nothing is submitted, Ray is not even asked.
+    from assetmap.batch.sequences import run_batch
+    from assetmap.config import preset
+
+    again = run_batch(make_jobs(sequences, library_dir, out), preset("default"))
+    assert again.counts == {"mapped": 0, "skipped": 3, "failed": 0}
+    assert json.loads((out / "summary.json").read_text())["ray"]["cluster_cpus"] is None
     broken = tmp_path / "seqs" / "broken"
     broken.mkdir(parents=True)
     (broken / "sequence.json").write_text("{not json")

@@ -95,6 +95,11 @@ def make_jobs(sequences: Sequence[str | Path], assets: str | Path, out_dir: str 
     return jobs
 
 
+def to_map(jobs: Sequence[SequenceJob], force: bool = False) -> list[SequenceJob]:
+    """The jobs a batch maps: all with ``force``, else those whose run folder is not finished."""
+    return [j for j in jobs if force or not is_finished(j.out)]
+
+
 def is_finished(run_dir: str | Path) -> bool:
     """A run folder that a rerun skips: ``map.json`` and ``report.json`` written, no checkpoint left."""
     run_dir = Path(run_dir)
@@ -233,7 +238,8 @@ def run_batch(jobs: Sequence[SequenceJob], config: MapperConfig, ray_config: Ray
               hook: FrameHook | None = None, poll_s: float = 0.5) -> BatchResult:
     """Map ``jobs`` in Ray tasks and write ``summary.json`` next to their run folders.
 
-    Needs a running Ray (:func:`~assetmap.batch.cluster.ray_session`). Finished run
+    Needs a running Ray (:func:`~assetmap.batch.cluster.ray_session`) when a sequence is
+    left to map. Finished run
     folders are skipped, and unfinished ones with a checkpoint resumed, unless ``force``
     (every sequence mapped from its first frame). The library's retrieval index is brought up to
     date first, in Ray tasks over shards of the library, so no two tasks build it.
@@ -246,9 +252,6 @@ def run_batch(jobs: Sequence[SequenceJob], config: MapperConfig, ray_config: Ray
     from assetmap.batch.index import ray_embed_assets
     from assetmap.retrieval.index import AssetIndex
 
-    ray = import_ray()
-    if not ray.is_initialized():
-        raise ValueError("run_batch: Ray is not running (use assetmap.batch.cluster.ray_session)")
     ray_config = ray_config or RayConfig()
     if not jobs:
         raise ValueError("run_batch: no sequences")
@@ -266,17 +269,21 @@ def run_batch(jobs: Sequence[SequenceJob], config: MapperConfig, ray_config: Ray
             outcomes[job.name] = _skipped(job)
         else:
             todo.append(dataclasses.replace(job, resume=False) if force else job)
+    ray = import_ray() if todo else None
+    if ray is not None and not ray.is_initialized():
+        raise ValueError("run_batch: Ray is not running (use assetmap.batch.cluster.ray_session)")
     if todo:
         library = AssetLibrary.load(assets)
         embedder = backends.build("embedder", config.retrieval.embedder, config, backends.BuildContext(library=library))
         if AssetIndex.stale_reason(library, embedder, config.retrieval.index) is not None:  # fresh: not even loaded
             AssetIndex.update_cache(library, embedder, config.retrieval.index, embed_many=ray_embed_assets(ray_config))
-    task = ray.remote(run_task).options(**ray_config.task_options())
-    config_ref = ray.put(config)
     pending: dict[Any, SequenceJob] = {}
-    for job in todo:
-        write_json(_status_path(job), {"attempt": 0, "frames_done": 0, "state": "queued"})
-        pending[task.remote(job, config_ref, hook)] = job
+    if todo:
+        task = ray.remote(run_task).options(**ray_config.task_options())
+        config_ref = ray.put(config)
+        for job in todo:
+            write_json(_status_path(job), {"attempt": 0, "frames_done": 0, "state": "queued"})
+            pending[task.remote(job, config_ref, hook)] = job
     log.info("batch: %d sequences to map, %d finished before", len(todo), len(jobs) - len(todo))
 
     finished_frames = 0
@@ -308,7 +315,7 @@ def run_batch(jobs: Sequence[SequenceJob], config: MapperConfig, ray_config: Ray
         "assets": str(assets),
         "ray": {"address": ray_config.address, "cpus_per_task": ray_config.cpus_per_task,
                 "memory_gb_per_task": ray_config.memory_gb_per_task, "max_retries": ray_config.max_retries,
-                "cluster_cpus": ray.cluster_resources().get("CPU")},
+                "cluster_cpus": None if ray is None else ray.cluster_resources().get("CPU")},
         "wall_s": wall,
         "counts": counts,
         "sequences": [o.to_dict() for o in ordered],

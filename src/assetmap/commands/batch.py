@@ -54,7 +54,7 @@ class Batch:
         from rich.progress import TextColumn
 
         from assetmap.batch.cluster import ray_session
-        from assetmap.batch.sequences import make_jobs, run_batch
+        from assetmap.batch.sequences import make_jobs, run_batch, to_map
         from assetmap.commands.pipeline import resolve_config
         from assetmap.console import console, progress
 
@@ -63,11 +63,13 @@ class Batch:
         jobs = make_jobs(self.sequences, self.assets, self.out, self.format, self.stride, self.max_frames,
                          self.poses)
         where = "a local Ray" if self.ray.address is None else f"Ray at {self.ray.address}"
+        n_todo = len(to_map(jobs, self.force))
         with ExitStack() as stack:
-            with console.status(f"starting {where}"):
-                ray = stack.enter_context(ray_session(self.ray))
-            console.print(f"{len(jobs)} sequences on {where} ({ray.cluster_resources().get('CPU', 0):g} CPUs, "
-                          f"{self.ray.cpus_per_task:g} per task)")
+            if n_todo:  # a rerun with every run finished needs no Ray
+                with console.status(f"starting {where}"):
+                    ray = stack.enter_context(ray_session(self.ray))
+                console.print(f"{n_todo} of {len(jobs)} sequences to map on {where} "
+                              f"({ray.cluster_resources().get('CPU', 0):g} CPUs, {self.ray.cpus_per_task:g} per task)")
             with progress(TextColumn("frames {task.fields[frames]}  failed {task.fields[failed]}")) as bar:
                 task = bar.add_task("batch", total=len(jobs), frames=0, failed=0)
 
