@@ -46,7 +46,7 @@ class Build:
         embedder = make_embedder(self.embedder)
         with ExitStack() as stack:
             embed_many = None
-            if self.use_ray:
+            if self.use_ray and (self.force or AssetIndex.stale_reason(lib, embedder, config) is not None):
                 from assetmap.batch.cluster import ray_session
                 from assetmap.batch.index import ray_embed_assets
 
