@@ -161,7 +161,8 @@ def _footprint_below(obj, height_m: float):
     if part is None or len(part.faces) == 0:
         return None
     tri = np.asarray(part.vertices)[np.asarray(part.faces)][:, :, :2]
-    area = np.abs(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]))
+    e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    area = np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
     tri = tri[area > 1e-10]
     if not len(tri):  # only vertical faces: their edges are the shadow
         from shapely import MultiPoint
