@@ -480,3 +480,28 @@ def test_remove_stale_tmp_and_failed_atomic_writes(tmp_path, monkeypatch):
         atomic_write_bytes(out / "x.bin", b"123")
     assert sorted(out.glob(".*.tmp")) == sorted(p for p in keep if p.name.endswith(".tmp") and p.name.startswith("."))
     assert (out / "map.json").read_text() == "x"  # the old file is kept whole
+
+
+# --- found by the 10,000-variant fuzz campaign ----------------------------------------------
+
+
+def test_fuzz_campaign_findings(tmp_path, capsys):
+    # An object id of -1e309 (JSON for -inf): OverflowError in int().
+    root = fx.build_eval(tmp_path / "e")
+    data = json.loads((root / "map.json").read_text())
+    (root / "map.json").write_text(json.dumps(data).replace('"id": 1,', '"id": -1e309,', 1))
+    assert main(["eval", str(root / "map.json"), str(root), "--out", str(tmp_path / "out")]) == 2
+    assert "malformed object entry: cannot convert float infinity to integer" in _err(capsys)
+    # A path component longer than the file system allows: OSError from is_file().
+    seq = fx.build_folder(tmp_path / "f")
+    meta = json.loads((seq / "sequence.json").read_text())
+    meta["frames"][0]["instances"] = "a" * 300 + ".png"
+    (seq / "sequence.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match=r"sequence\.json: frames\[0\] \(frame 0\): .*aaaa\.png: cannot open instance mask file"):
+        FolderSource(seq).instance_mask(0)
+    # A TUM list line holding only a separator: IndexError.
+    tum = fx.build_tum(tmp_path / "t")
+    lines = (tum / "depth.txt").read_text().splitlines()
+    (tum / "depth.txt").write_text("\n".join([*lines[:2], ",", *lines[2:]]) + "\n")
+    with pytest.raises(ValueError, match=r"depth\.txt:3: no timestamp"):
+        TumSource(tum)

@@ -302,19 +302,25 @@ class SceneMap:
         metadata: free-form run information (backends, config, alignment, counts).
         T_world_source: (4, 4) transform applied to the source's world frame to make it
             z-up (identity when the source already is).
+        structure: the room (floor polygons, wall segments, doorways; the
+            ``assetmap.structure/1`` dict of ``assetmap.export.structure``), or None.
     """
 
     objects: list[MapObject] = field(default_factory=list)
     metadata: dict[str, Any] = field(default_factory=dict)
     T_world_source: np.ndarray = field(default_factory=lambda: np.eye(4))
+    structure: dict[str, Any] | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        return {
+        out = {
             "schema": MAP_SCHEMA,
             "T_world_source": np.asarray(self.T_world_source).tolist(),
             "metadata": _jsonable(self.metadata),
             "objects": [o.to_dict() for o in self.objects],
         }
+        if self.structure is not None:
+            out["structure"] = _jsonable(self.structure)
+        return out
 
     @classmethod
     def from_dict(cls, d: dict[str, Any], source: str = "map") -> SceneMap:
@@ -326,7 +332,7 @@ class SceneMap:
             raise ValueError(f"{source}: 'objects' must be a list of objects and 'metadata' an object")
         try:
             objects = [MapObject.from_dict(o) for o in entries]
-        except (KeyError, TypeError, ValueError, AttributeError) as e:
+        except (KeyError, TypeError, ValueError, AttributeError, OverflowError) as e:
             raise ValueError(f"{source}: malformed object entry: {e}") from None
         ids = [o.object_id for o in objects]
         if len(set(ids)) != len(ids):
@@ -335,7 +341,10 @@ class SceneMap:
             T_world_source = check_transform(d.get("T_world_source", np.eye(4)), f"{source}: T_world_source")
         except (TypeError, ValueError) as e:
             raise ValueError(f"{source}: T_world_source must be a 4x4 rigid transform ({e})") from None
-        return cls(objects=objects, metadata=dict(metadata), T_world_source=T_world_source)
+        structure = d.get("structure")
+        if structure is not None and not isinstance(structure, dict):
+            raise ValueError(f"{source}: 'structure' must be an object")
+        return cls(objects=objects, metadata=dict(metadata), T_world_source=T_world_source, structure=structure)
 
     def save(self, path: str | Path) -> Path:
         from assetmap.io.atomic import write_json

@@ -86,7 +86,11 @@ def _write_png(path: Path, array: np.ndarray, compress_level: int = 1) -> None:
 
 
 def _open_image(path: Path, what: str, expected: tuple[int, int] | None) -> Image.Image:
-    if not path.is_file():
+    try:
+        found = path.is_file()
+    except OSError as e:  # a name too long for the file system, ...
+        raise ValueError(f"{path}: cannot open {what} file ({e.strerror or e})") from None
+    if not found:
         raise ValueError(f"{path}: {what} file not found")
     try:
         return open_image(path, what, expected)

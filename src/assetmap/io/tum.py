@@ -86,6 +86,8 @@ def read_stamped_list(path: Path, n_fields: int | None = None) -> list[tuple[flo
         if not line or line.startswith("#"):
             continue
         parts = line.replace(",", " ").split()
+        if not parts:
+            raise ValueError(f"{path}:{lineno}: no timestamp (a line of separators only)")
         try:
             stamp = float(parts[0])
         except ValueError:
