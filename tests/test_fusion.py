@@ -183,4 +183,6 @@ def test_evidence_rejects_an_asset_where_the_sensor_saw_through(volume, tmp_path
 
     assert check(candidate(0, (2.5, -1.2))) is None  # where the cabinet is
     assert check(candidate(1, (1.6, 0.0))).kind is DropKind.SEEN_THROUGH  # in the empty room
-    assert check(candidate(2, (2.5, -1.2), coverage=0.05)).kind is DropKind.UNSUPPORTED
+    strict = EvidenceCheck(EvidenceConfig(min_coverage=0.2), volume, ModelCache(lib, RegistrationConfig()))
+    assert strict(candidate(2, (2.5, -1.2), coverage=0.05)).kind is DropKind.UNSUPPORTED
+    assert check(candidate(3, (2.5, -1.2), coverage=0.05)) is None  # support is not tested by default

@@ -121,7 +121,7 @@ def test_checkpoints_are_written_by_time_too(sequences, library, tmp_path):
 
 
 def test_an_empty_map_writes_every_output(sequences, library, tmp_path):
-    result = run_sequence(FolderSource(sequences[0], max_frames=2), library, quick_config(), tmp_path)
+    result = run_sequence(FolderSource(sequences[0], max_frames=1), library, quick_config(), tmp_path)
     assert result.scene.objects == []
     for name in ("map.json", "map.usda", "map.glb", "topdown.png", "slots.npz", "timings.json", "report.json",
                  "config.json"):

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from assetmap.fusion.floor_grid import FloorGridConfig
 from assetmap.fusion.volume import VolumeConfig
 from assetmap.perception.geometric import GeometricSegmenterConfig
 from assetmap.perception.oracle import OracleConfig
@@ -87,6 +88,8 @@ class MapperConfig:
     """Frame selection and preprocessing."""
     volume: VolumeConfig = field(default_factory=VolumeConfig)
     """The world volume every frame is fused into (TSDF and keyframes)."""
+    floor_grid: FloorGridConfig = field(default_factory=FloorGridConfig)
+    """The floor plan of observed floor, free space and obstacles (floor_grid.npz)."""
     structure: StructureConfig = field(default_factory=StructureConfig)
     """Per-frame floor and wall recognition (per-frame segmenters; the fused-volume
     segmenter fits its own on the whole map)."""
@@ -108,10 +111,11 @@ class MapperConfig:
     """Clustering and selection of placed assets."""
     settle: SettleConfig | None = field(default_factory=SettleConfig)
     """Physics settling at the end (its backend: pybullet); None: no settling (physics 'none')."""
-    slot_min_frames: int = 3
-    """A slot is fitted once seen in this many frames ..."""
-    slot_min_points: int = 150
-    """... and holding this many points."""
+    slot_min_frames: int = 2
+    """A slot is fitted once seen in this many frames (keyframes, for the fused volume) ..."""
+    slot_min_points: int = 60
+    """... and holding this many points (voxel-downsampled: 3 cm in the fused volume, 2 cm
+    in per-frame slots)."""
     refit_growth: float = 0.5
     """A fitted slot is refitted when its point count grew by this fraction."""
     final_refit_growth: float = 0.1

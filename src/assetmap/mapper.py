@@ -22,11 +22,11 @@ from typing import Any
 import numpy as np
 
 from assetmap import backends
-from assetmap.fusion.volume import WorldVolume
 from assetmap.reconcile.hulls import HullCache
 from assetmap.stages.contracts import FrameReport
 from assetmap.stages.evidence import EvidenceCheck
 from assetmap.stages.fitting import FittingStage
+from assetmap.stages.fusion import FusionStage
 from assetmap.stages.gate import FrameGate
 from assetmap.stages.perception import build_perception, scene_points
 from assetmap.stages.reconcile import ReconcileStage
@@ -58,7 +58,8 @@ class Mapper:
             raise ValueError(f"asset library {getattr(library, 'root', '')} is empty: nothing to place")
         context = context or backends.BuildContext(library=library)
         self.config, self.library = config, library
-        self.volume = context.volume = WorldVolume(config.volume)
+        self.fusion = FusionStage(config.volume, config.floor_grid)
+        self.volume = context.volume = self.fusion.volume
         if retriever is None:
             from assetmap.retrieval.index import Retriever
 
@@ -100,7 +101,7 @@ class Mapper:
             self.reports.append(report)
             return report
         t0 = time.perf_counter()
-        self.volume.integrate(frame, cfg.frames.max_range_m)
+        self.fusion.integrate(frame, cfg.frames.max_range_m, self.perception.floor_z)
         fusion_s = time.perf_counter() - t0
         seen = self.perception.add(frame)
         report.timings = {"fusion": fusion_s, "segmentation": seen.segmentation_s, "tracking": seen.tracking_s}
@@ -118,7 +119,7 @@ class Mapper:
         return report
 
     def _fit(self, timings: dict[str, float], force: bool = False) -> int:
-        update = self.fitting.fit(self.slots, self.perception.floor_z, force)
+        update = self.fitting.fit(self.slots, self.perception.floor_z, force, self.perception.exclusive)
         for key, value in (("retrieval", update.retrieval_s), ("registration", update.registration_s),
                            ("fit_total", update.total_s)):
             timings[key] = timings.get(key, 0.0) + value
@@ -144,12 +145,14 @@ class Mapper:
         request = SettleRequest(
             mesh_for=self.library.mesh, slot_points=lambda sid: slots[sid].points(), evidence=self._evidence,
             alternatives=self.reconciliation.alternatives, floor_z=float(self.perception.floor_z or 0.0),
+            walls=self.perception.walls(), cameras_xy=self.fusion.floor.camera_positions[:, :2],
+            free_space=self.fusion.free_space, room=self.fusion.room(),
             cache_dir=Path(self.library.root) / ".collision" if getattr(self.library, "root", None) else None)
-        scene, settle_info = self.settler.settle(placed, request)
+        outcome = self.settler.settle(placed, request)
         self.finish_timings = {"fit": t1 - t, "reconciliation": t2 - t1,
-                               "settling": time.perf_counter() - t2} | timings
-        scene.metadata["settling"] = settle_info
-        return scene
+                               "settling": time.perf_counter() - t2} | timings | outcome.timings
+        outcome.scene.metadata["settling"] = outcome.report
+        return outcome.scene
 
     def _evidence(self, slot_id: int) -> tuple[list[int], int]:
         s = self.slots.get(slot_id)
@@ -179,8 +182,8 @@ class Mapper:
             "fitting": self.fitting.state(),
             "reports": [r.to_dict() for r in self.reports],
         }
-        volume = {f"volume/{k}": v for k, v in self.volume.state_arrays().items()}
-        return state, {**{f"perception/{k}": v for k, v in arrays.items()}, **volume}
+        fusion = {f"fusion/{k}": v for k, v in self.fusion.state_arrays().items()}
+        return state, {**{f"perception/{k}": v for k, v in arrays.items()}, **fusion}
 
     def restore(self, state: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
         """Restore a ``checkpoint``; the fitted candidates too, so the resumed run refits
@@ -188,7 +191,7 @@ class Mapper:
         def part(prefix: str) -> dict[str, np.ndarray]:
             return {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)}
 
-        self.volume.load_state(part("volume/"))
+        self.fusion.load_state(part("fusion/"))
         self.perception.load_state(state["perception"], part("perception/"))
         self.gate.load_state(state["gate"])
         self.fitting.load_state(state["fitting"])

@@ -4,7 +4,8 @@
 frames (so ``resume=True`` continues a killed run and produces the same map), and
 writes the outputs documented in ``docs/formats.md``:
 
-    OUT/map.json  map.usda  map.glb  topdown.png  slots.npz  timings.json  report.json  config.json
+    OUT/map.json  map.usda  map.glb  topdown.png  slots.npz  floor_grid.npz  timings.json
+        report.json  config.json
 
 ``map.json`` and ``report.json`` hold no wall-clock times, so identical runs write
 identical files; every timing is in ``timings.json``.
@@ -24,18 +25,13 @@ import numpy as np
 from assetmap import checkpoint
 from assetmap.backends import BuildContext
 from assetmap.config import MapperConfig
-from assetmap.io.atomic import write_json, write_npz
+from assetmap.io.atomic import remove_stale_tmp, write_json, write_npz
 from assetmap.mapper import Mapper
 from assetmap.stages.contracts import TIMED_STAGES, FrameReport
 from assetmap.stages.perception import slot_arrays
 from assetmap.types import SceneMap
 
 log = logging.getLogger(__name__)
-
-WALL_CLOCK_KEYS = frozenset({"settle_s", "decomposition_s"})
-"""Keys of wall-clock seconds: kept out of map.json and report.json (which are identical
-across identical runs) and written to timings.json."""
-
 
 @dataclass
 class RunResult:
@@ -65,6 +61,8 @@ def run_sequence(
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    for stale in remove_stale_tmp(out_dir):
+        log.info("removed %s (left by an interrupted write)", stale)
     write_json(out_dir / "config.json", config.to_dict())
     ckpt_path = out_dir / checkpoint.NAME
     fingerprint = checkpoint.RunFingerprint.of(source, config, library)
@@ -120,13 +118,18 @@ def run_sequence(
     scene = mapper.finish()
     wall = time.perf_counter() - t_run
     scene.metadata["source"] = str(getattr(source, "root", getattr(source, "path", "")))
-    wall_clock = _pop_wall_clock(scene.metadata)
+    if scene.metadata.get("floor_z") is not None:
+        from assetmap.export.structure import build_structure
+
+        scene.structure = build_structure(scene.metadata["floor_z"], scene.metadata.get("walls", []),
+                                          mapper.fusion.floor, scene.objects)
     if not scene.objects:
         log.warning("the map is empty: no object was placed (%d frames mapped, %d slots)",
                     mapper.frames_seen, len(mapper.slots))
     outputs = write_outputs(scene, library, out_dir)
     outputs["slots"] = write_npz(out_dir / "slots.npz", slot_arrays(mapper.slots))
-    timings = timing_summary(mapper, wall) | {"settling": wall_clock}
+    outputs["floor_grid"] = mapper.fusion.floor.save(out_dir / "floor_grid.npz")
+    timings = timing_summary(mapper, wall)
     outputs["timings"] = write_json(out_dir / "timings.json", timings)
     outputs["report"] = write_json(out_dir / "report.json", {
         "frames": position + 1,
@@ -144,22 +147,6 @@ def run_sequence(
 def _folder_of(source) -> Path | None:
     root = getattr(source, "root", None) or getattr(source, "path", None)
     return Path(root) if root is not None else None
-
-
-def _pop_wall_clock(data: Any, prefix: str = "") -> dict[str, float]:
-    """Remove ``WALL_CLOCK_KEYS`` from nested ``data`` in place; return them by dotted path."""
-    out: dict[str, float] = {}
-    if isinstance(data, dict):
-        for key in list(data):
-            path = f"{prefix}{key}"
-            if key in WALL_CLOCK_KEYS:
-                out[path] = data.pop(key)
-            else:
-                out |= _pop_wall_clock(data[key], path + ".")
-    elif isinstance(data, list):
-        for i, item in enumerate(data):
-            out |= _pop_wall_clock(item, f"{prefix}{i}.")
-    return out
 
 
 def write_outputs(scene: SceneMap, library, out_dir: Path) -> dict[str, Path]:

@@ -45,12 +45,14 @@ class Run:
     """Skip physics settling (the same as --physics none)."""
     poses: Literal["recorded", "ground_truth"] = "recorded"
     """Sequence folders only: map with the recorded poses (odometry) or with gt/poses.json."""
+    allow_incomplete: bool = False
+    """Map a sequence folder whose writer was interrupted (the frames it finished)."""
 
     def run(self) -> int:
         cfg = resolve_config(self.preset, self.config, self.segmenter, self.embedder,
                              "none" if self.no_settle else self.physics)
         result = run_with_progress(self.sequence, self.assets, self.out, cfg, self.format, self.stride,
-                                   self.max_frames, self.resume, self.poses)
+                                   self.max_frames, self.resume, self.poses, self.allow_incomplete)
         _print_run_summary(result)
         return 0
 
@@ -82,7 +84,8 @@ def resolve_config(preset_name: str = "default", config_file: Path | None = None
 
 
 def run_with_progress(sequence: Path, assets: Path, out: Path, cfg, fmt: str = "auto", stride: int = 1,
-                      max_frames: int | None = None, resume: bool = False, poses: str = "recorded"):
+                      max_frames: int | None = None, resume: bool = False, poses: str = "recorded",
+                      allow_incomplete: bool = False):
     """Open the source and library, then run the pipeline with a rich progress bar."""
     from rich.progress import TextColumn
 
@@ -95,13 +98,15 @@ def run_with_progress(sequence: Path, assets: Path, out: Path, cfg, fmt: str = "
     from assetmap.retrieval.index import Retriever
 
     if poses == "recorded":
-        source = open_source(sequence, format=fmt, stride=stride, max_frames=max_frames)
+        source = open_source(sequence, format=fmt, stride=stride, max_frames=max_frames,
+                             allow_incomplete=allow_incomplete)
     else:
         from assetmap.io.folder import FolderSource
 
         if fmt not in ("auto", "folder"):
             raise ValueError(f"--poses {poses} needs a sequence folder, not --format {fmt}")
-        source = FolderSource(sequence, stride=stride, max_frames=max_frames, poses=poses)
+        source = FolderSource(sequence, stride=stride, max_frames=max_frames, poses=poses,
+                              allow_incomplete=allow_incomplete)
     library = AssetLibrary.load(assets)
     context = backends.BuildContext(library=library, sequence_dir=Path(sequence))
     embedder = backends.build("embedder", cfg.retrieval.embedder, cfg, context)

@@ -275,6 +275,10 @@ def write_map_usd(
             ("assetmap:boxYaw", Sdf.ValueTypeNames.Double, float(obj.box.yaw)),
         ]:
             prim.CreateAttribute(attr, typ, custom=True).Set(value)
+    if scene_map.structure:
+        from assetmap.export.structure import add_structure_to_stage
+
+        add_structure_to_stage(stage, scene_map.structure)
     stage.GetRootLayer().Save()
     del stage
     os.replace(tmp, out_path)

@@ -53,6 +53,10 @@ class FusedStructureConfig:
     """Two walls within this angle ..."""
     merge_offset_m: float = 0.08
     """... and this offset of each other are one wall."""
+    axis_tolerance_deg: float = 5.0
+    """Walls within this of the building's axes (modulo 90 deg) are kept at any width ..."""
+    off_axis_min_width_m: float = 3.0
+    """... others only when at least this wide (seen)."""
     recess_m: float = 0.3
     """A plane facing the same way as a stronger wall, closer to it than this over the same
     stretch, is part of it (a recessed door leaf or window, a casing), not a wall."""
@@ -146,7 +150,7 @@ class FusedStructure:
             free[idx[np.abs(pts[idx] @ normal - offset) < cfg.ransac_distance_m * 2]] = False
             if candidate is not None:
                 walls.append(candidate)
-        self.walls = _merge(walls, cfg)
+        self.walls = _on_axes(_merge(walls, cfg), cfg)
 
     def _update_floor(self, surface: SurfaceVoxels) -> None:
         up = surface.normals[:, 2] > 0.9
@@ -281,12 +285,39 @@ def _merge(walls: list[Wall], cfg: FusedStructureConfig) -> list[Wall]:
                 o.z_range = (min(o.z_range[0], w.z_range[0]), max(o.z_range[1], w.z_range[1]))
                 o.n_inliers += w.n_inliers
                 break
-            if abs(o.offset - w.offset) < cfg.recess_m and _overlap(o, w) > 0.3:
+            if _max_gap(o, w) < cfg.recess_m and _overlap(o, w) > 0.3:
                 log.debug("plane %.2f m off a wall dropped (a recess or a relief of it)", w.offset - o.offset)
                 break
         else:
             out.append(w)
     return out
+
+
+def _on_axes(walls: list[Wall], cfg: FusedStructureConfig) -> list[Wall]:
+    """Drop short planes off the building's axes: rooms are mostly rectilinear, and a
+    short plane at an odd angle is furniture and door leaves lined up by chance. The axes
+    are those of the walls weighted by their inliers (directions folded modulo 90 deg)."""
+    if len(walls) < 2:
+        return walls
+    angles = np.array([np.arctan2(w.normal[1], w.normal[0]) for w in walls])
+    weights = np.array([w.n_inliers for w in walls], float)
+    folded = 4.0 * angles  # 90-degree symmetry
+    axis = np.arctan2(weights @ np.sin(folded), weights @ np.cos(folded)) / 4.0
+    off = np.degrees(np.abs((angles - axis + np.pi / 4) % (np.pi / 2) - np.pi / 4))
+    keep = []
+    for w, o in zip(walls, off, strict=True):
+        width = sum(b - a for a, b in w.segments)
+        if o <= cfg.axis_tolerance_deg or width >= cfg.off_axis_min_width_m:
+            keep.append(w)
+        else:
+            log.debug("plane %.0f deg off the room axes and %.1f m wide dropped", o, width)
+    return keep
+
+
+def _max_gap(a: Wall, b: Wall) -> float:
+    """Largest distance from ``a``'s plane of the ends of ``b``'s seen segments, metres."""
+    ends = [b.offset * b.normal + u * b.tangent for seg in b.segments for u in seg]
+    return max(abs(float(a.distance(p[None])[0])) for p in ends)
 
 
 def _overlap(a: Wall, b: Wall) -> float:

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from assetmap.geometry.voxels import pack_keys
+from assetmap.geometry.voxels import pack_keys, unpack_keys
 from assetmap.types import Frame
 
 log = logging.getLogger(__name__)
@@ -114,12 +114,25 @@ class Keyframe:
         T_world_cam: (4, 4) camera-to-world pose.
         depth_m: (h, w) float16 depth at ``stride``, metres; 0 = invalid.
         K: (3, 3) intrinsics of the strided image.
+        nearest_m: (h, w) float16 nearest valid depth in a 5 x 5 window (0 where none):
+            a ray passed behind a point only where even its neighbours did, which keeps
+            thin parts a few centimetres off (chair legs, slats) from counting as seen
+            through.
     """
 
     index: int
     T_world_cam: np.ndarray
     depth_m: np.ndarray
     K: np.ndarray
+    nearest_m: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.nearest_m is None:
+            from scipy.ndimage import minimum_filter
+
+            d = np.where(self.depth_m > 0, self.depth_m.astype(np.float32), np.inf)
+            near = minimum_filter(d, size=5, mode="nearest")
+            self.nearest_m = np.where(np.isfinite(near), near, 0).astype(np.float16)
 
 
 @dataclass
@@ -223,7 +236,7 @@ class WorldVolume:
         """(M, 3) float64 world positions of the voxels on or just behind a surface (the
         TSDF's shell: it connects the parts of thin furniture that surface voxels alone
         leave apart)."""
-        return _unpack(self.occupied) * self.config.voxel_m
+        return unpack_keys(self.occupied) * self.config.voxel_m
 
     def _extract(self, packed_blocks: np.ndarray) -> tuple[SurfaceVoxels, np.ndarray, np.ndarray]:
         """Surface voxels of the given blocks (the voxels within half a voxel of the zero
@@ -232,7 +245,7 @@ class WorldVolume:
         o3c, c = self._o3c, self.config
         r = c.block_resolution
         empty = (SurfaceVoxels.empty(), np.zeros(0, np.int64), np.zeros(0, np.int64))
-        coords = _unpack(packed_blocks)
+        coords = unpack_keys(packed_blocks)
         buf, found = self._grid.hashmap().find(o3c.Tensor(coords.astype(np.int32)))
         found = found.numpy()
         buf = buf.numpy()[found]
@@ -300,7 +313,7 @@ class WorldVolume:
             if not inside.any():
                 continue
             d = np.zeros(len(pts), np.float32)
-            d[inside] = kf.depth_m[v[inside], u[inside]]
+            d[inside] = kf.nearest_m[v[inside], u[inside]]
             valid = inside & (d > 0)
             in_view += valid
             through += valid & (d > z + self.config.free_margin_m + 0.03 * z)
@@ -372,11 +385,3 @@ class WorldVolume:
         self.keyframes = [Keyframe(int(i), T, arrays[f"kf_depth_{n}"], K) for n, (i, T, K) in
                           enumerate(zip(arrays["kf_index"], arrays["kf_pose"], arrays["kf_K"], strict=True))]
         self.frames_integrated = int(arrays["meta"][0])
-
-
-def _unpack(packed: np.ndarray) -> np.ndarray:
-    """(N,) packed keys -> (N, 3) int64 integer coordinates (inverse of ``pack_keys``)."""
-    packed = np.asarray(packed, np.int64)
-    mask = (1 << 21) - 1
-    return np.stack([(packed >> 42) & mask, (packed >> 21) & mask, packed & mask], 1) - (1 << 20)
-

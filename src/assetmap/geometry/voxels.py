@@ -18,6 +18,13 @@ def pack_keys(keys: np.ndarray) -> np.ndarray:
     return (k[:, 0] << 42) | (k[:, 1] << 21) | k[:, 2]
 
 
+def unpack_keys(packed: np.ndarray) -> np.ndarray:
+    """(N,) packed keys -> (N, 3) int64 voxel coordinates (the inverse of ``pack_keys``)."""
+    packed = np.asarray(packed, np.int64)
+    mask = (1 << 21) - 1
+    return np.stack([(packed >> 42) & mask, (packed >> 21) & mask, packed & mask], 1) - (1 << 20)
+
+
 def voxel_downsample(
     points: np.ndarray, voxel_m: float, colors: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray | None]:

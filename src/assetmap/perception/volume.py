@@ -25,13 +25,12 @@ import logging
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from assetmap.fusion.structure import FusedStructure, FusedStructureConfig, Wall
 from assetmap.fusion.volume import SurfaceVoxels
-from assetmap.geometry.voxels import pack_keys, voxel_keys
+from assetmap.geometry.voxels import pack_keys, unpack_keys, voxel_keys
 
 log = logging.getLogger(__name__)
 
@@ -67,6 +66,18 @@ class VolumeSegmenterConfig:
     """Height range of the top of a door leaf above the floor, metres."""
     door_max_bottom_m: float = 0.35
     """A door leaf reaches down to within this of the floor, metres."""
+    door_depth_m: float = 0.3
+    """A door (leaf and frame) lies within this of its wall's plane, metres."""
+    door_max_offset_m: float = 0.03
+    """... with its median at most this far in front of the plane (in or behind it)."""
+    door_colour_distance: float = 45.0
+    """A flush leaf differs from its wall by at least this RGB distance (0-255)."""
+    top_height_m: tuple[float, float] = (0.55, 1.2)
+    """Heights above the floor of a table top that things tucked under it are split off."""
+    min_top_area_m2: float = 0.1
+    """Smallest horizontal patch that is a table top, square metres."""
+    min_split_width_m: float = 0.25
+    """Below a table top, only parts at least this wide (a chair, not a leg) are split off."""
     min_overlap: float = 0.3
     """A component keeps a slot's id when it shares this fraction of the smaller one's voxels."""
     structure: FusedStructureConfig = field(default_factory=FusedStructureConfig)
@@ -99,22 +110,151 @@ def segment_surface(surface: SurfaceVoxels, occupied_world: np.ndarray, structur
     """
     if len(surface) == 0:
         return []
-    objects = surface.select(~structure.mask(surface.points))
+    wall = structure.mask(surface.points)
+    doors = _flush_doors(surface, wall, structure, config)
+    for keys in doors:
+        wall[np.isin(surface.keys, keys)] = False
+    out = [Component(surface.select(np.isin(surface.keys, keys)), "door") for keys in doors]
+    objects = surface.select(~wall & ~np.isin(surface.keys, np.concatenate(doors) if doors else []))
     if len(objects) == 0:
-        return []
+        return out
     link = _shell(objects.points, occupied_world, structure, voxel_m * config.shell_link_voxels)
     nodes = np.unique(np.concatenate([objects.keys, pack_keys(np.round(link / voxel_m).astype(np.int64))]))
-    labels = _components(nodes)
+    # What lies behind a wall's plane (a recessed leaf) never connects to what stands in
+    # front of it (a bench beside the door).
+    behind = _behind_walls(unpack_keys(nodes) * voxel_m, structure)
+    labels = np.empty(len(nodes), np.int64)
+    labels[~behind] = _components(nodes[~behind]) if (~behind).any() else 0
+    if behind.any():
+        labels[behind] = _components(nodes[behind]) + len(nodes)
     comp = labels[np.searchsorted(nodes, objects.keys)]
-    out = []
     for lab in np.unique(comp):
         part = objects.select(comp == lab)
         if len(part) < config.min_voxels:
             continue
         kind = _classify(part, structure, config)
-        if kind is not None:
-            out.append(Component(part, kind))
+        if kind is None:
+            continue
+        pieces = [part]
+        if kind == "object":
+            pieces = _split_at_top(part, nodes[labels == lab], structure.floor_z or 0.0, voxel_m, config)
+        out.extend(Component(p, kind) for p in pieces)
     return out
+
+
+def _split_at_top(part: SurfaceVoxels, nodes: np.ndarray, floor: float, voxel_m: float,
+                  cfg: VolumeSegmenterConfig) -> list[SurfaceVoxels]:
+    """Split the objects standing under or against a table top off it.
+
+    The top is the largest horizontal patch at a table's height. Below it, between seat
+    height and the top, the part falls apart into seeds: the table's legs or pedestal
+    (thin, or inside the top's footprint and reaching up to it) and whatever else stands
+    there (a chair tucked under the top or pushed against its edge: wide). Every other
+    voxel joins the nearest seed on the floor plan (a chair's back and legs join its
+    seat), the top's slab joins the table. A lone chair is never split: its back has no
+    table top to be cut from, and its seat and legs are one seed.
+    """
+    from scipy.spatial import cKDTree
+
+    horizontal = (np.abs(part.normals[:, 2]) > 0.85) & (part.points[:, 2] > floor + cfg.top_height_m[0]) \
+        & (part.points[:, 2] < floor + cfg.top_height_m[1])
+    if np.count_nonzero(horizontal) * voxel_m**2 < cfg.min_top_area_m2:
+        return [part]
+    z = part.points[horizontal, 2]
+    hist, edges = np.histogram(z, bins=np.arange(z.min(), z.max() + 0.04, 0.02))
+    h = float(edges[int(np.argmax(np.convolve(hist, np.ones(3), "same")))] + 0.01)
+    cell = 0.05
+    footprint = _largest_region(part.points[horizontal & (np.abs(part.points[:, 2] - h) < 0.04), :2], cell,
+                                cfg.min_top_area_m2)
+    if footprint is None:
+        return [part]
+    pos = unpack_keys(nodes) * voxel_m
+    inside = _in_cells(pos[:, :2], footprint, cell)
+    slab = inside & (np.abs(pos[:, 2] - h) <= 0.06)
+    band = ~slab & (pos[:, 2] > floor + 0.25) & (pos[:, 2] < h - 0.08)
+    if not band.any() or not slab.any():
+        return [part]
+    graph = _graph(nodes)
+    slab_neighbours = np.zeros(len(nodes), bool)
+    slab_neighbours[graph[np.flatnonzero(slab)].indices] = True
+    band_idx = np.flatnonzero(band)
+    band_labels = _components(nodes[band_idx])
+    seed_of = np.full(len(nodes), -1)  # node -> seed (0: the table)
+    own = 0
+    for lab in np.unique(band_labels):
+        idx = band_idx[band_labels == lab]
+        p = pos[idx]
+        wide = float(np.max(np.ptp(p[:, :2], axis=0))) >= cfg.min_split_width_m
+        under_top = np.mean(inside[idx]) >= 0.85 and slab_neighbours[idx].any()
+        if len(idx) >= 15 and wide and not under_top:
+            own += 1
+            seed_of[idx] = own
+        else:
+            seed_of[idx] = 0
+    if own == 0:
+        return [part]
+    seeded = np.flatnonzero(seed_of >= 0)
+    rest = np.flatnonzero((seed_of < 0) & ~slab)
+    seed_of[slab] = 0
+    if len(rest):
+        dist, j = cKDTree(pos[seeded, :2]).query(pos[rest, :2], distance_upper_bound=0.4)
+        ok = np.isfinite(dist)
+        seed_of[rest[ok]] = seed_of[seeded[j[ok]]]
+        seed_of[rest[~ok]] = 0
+    voxel_seed = seed_of[np.searchsorted(nodes, part.keys)]
+    pieces, table = [], voxel_seed == 0
+    for k in range(1, own + 1):
+        members = voxel_seed == k
+        if np.count_nonzero(members) >= cfg.min_voxels and part.points[members, 2].min() <= floor + 0.15:
+            pieces.append(part.select(members))
+        else:
+            table |= members
+    if not pieces:
+        return [part]
+    return [part.select(table), *pieces] if np.count_nonzero(table) >= cfg.min_voxels else pieces
+
+
+def _graph(nodes: np.ndarray):
+    """The 26-neighbour adjacency (CSR) of sorted unique packed voxel keys."""
+    from scipy.sparse import csr_matrix
+
+    n = len(nodes)
+    rows, cols = [], []
+    for off in _PACKED_OFFSETS:
+        j = np.minimum(np.searchsorted(nodes, nodes + off), n - 1)
+        hit = nodes[j] == nodes + off
+        rows.append(np.flatnonzero(hit))
+        cols.append(j[hit])
+    r, c = np.concatenate(rows), np.concatenate(cols)
+    data = np.ones(2 * len(r))
+    return csr_matrix((data, (np.concatenate([r, c]), np.concatenate([c, r]))), shape=(n, n))
+
+
+def _largest_region(xy: np.ndarray, cell: float, min_area_m2: float) -> set[tuple[int, int]] | None:
+    """Cells (dilated by one) of the largest 8-connected region of points on a grid, or
+    None if it is smaller than ``min_area_m2``."""
+    from scipy import ndimage
+
+    if len(xy) == 0:
+        return None
+    ij = np.floor(xy / cell).astype(np.int64)
+    lo = ij.min(0) - 1
+    grid = np.zeros(tuple(ij.max(0) - lo + 2), bool)
+    grid[tuple((ij - lo).T)] = True
+    labels, n = ndimage.label(grid, structure=np.ones((3, 3), bool))
+    if n == 0:
+        return None
+    sizes = np.bincount(labels.ravel())[1:]
+    best = int(np.argmax(sizes)) + 1
+    if sizes[best - 1] * cell * cell < min_area_m2:
+        return None
+    region = ndimage.binary_dilation(labels == best, structure=np.ones((3, 3), bool))
+    return {(int(i + lo[0]), int(j + lo[1])) for i, j in zip(*np.nonzero(region), strict=True)}
+
+
+def _in_cells(xy: np.ndarray, cells: set[tuple[int, int]], cell: float) -> np.ndarray:
+    ij = np.floor(xy / cell).astype(np.int64)
+    return np.fromiter(((int(i), int(j)) in cells for i, j in ij), bool, count=len(ij))
 
 
 def _shell(object_points: np.ndarray, occupied: np.ndarray, structure: FusedStructure,
@@ -149,23 +289,31 @@ structure_depth_m = 0.25
 """How deep behind a wall's surface its TSDF shell (and the wall itself) reaches."""
 
 
+def _behind_walls(points: np.ndarray, structure: FusedStructure) -> np.ndarray:
+    """(N,) bool: points just behind a wall's plane (beyond its band, within its depth),
+    along its seen extent."""
+    out = np.zeros(len(points), bool)
+    band = structure.config.wall_band_m
+    for w in structure.walls:
+        d = w.distance(points)
+        near = (d <= -band) & (d > -structure_depth_m)
+        if near.any():
+            out[np.flatnonzero(near)[w.in_segments(points[near] @ w.tangent, margin=0.05)]] = True
+    return out
+
+
 def _components(nodes: np.ndarray) -> np.ndarray:
     """Labels of the 26-connected components of sorted unique packed voxel keys."""
-    n = len(nodes)
-    rows, cols = [], []
-    for off in _PACKED_OFFSETS:
-        j = np.searchsorted(nodes, nodes + off)
-        j = np.minimum(j, n - 1)
-        hit = nodes[j] == nodes + off
-        rows.append(np.flatnonzero(hit))
-        cols.append(j[hit])
-    r, c = np.concatenate(rows), np.concatenate(cols)
-    graph = coo_matrix((np.ones(len(r), np.int8), (r, c)), shape=(n, n))
-    return connected_components(graph, directed=False)[1]
+    return connected_components(_graph(nodes), directed=False)[1]
 
 
 def _classify(part: SurfaceVoxels, structure: FusedStructure, cfg: VolumeSegmenterConfig) -> str | None:
-    """``object``, ``door``, or None for structure (too wide, or a flat part on a wall)."""
+    """``object``, ``door``, or None for structure (too wide, or a flat part of a wall).
+
+    Near a wall and facing the same way: a door-sized part in or behind the wall's plane
+    is a door leaf (recessed, or in a frame); a thin one elsewhere on the wall is part of
+    it (a strip, a picture, a window frame). Furniture against a wall stands in front of
+    its plane and is deeper than a strip."""
     p = part.points
     lo, hi = p.min(0), p.max(0)
     ext = hi - lo
@@ -174,20 +322,70 @@ def _classify(part: SurfaceVoxels, structure: FusedStructure, cfg: VolumeSegment
     floor = structure.floor_z or 0.0
     for wall in structure.walls:
         d = wall.distance(p)
-        if np.percentile(np.abs(d), 95) > cfg.wall_attached_m or not _beside(wall, p):
+        if np.percentile(np.abs(d), 95) > cfg.door_depth_m or not _beside(wall, p):
             continue
-        thickness = np.percentile(d, 95) - np.percentile(d, 5)
-        facing = np.mean(np.abs(part.normals @ wall.normal) > 0.8)
-        if thickness > cfg.thin_m or facing < 0.6:
-            continue  # furniture against the wall, not a flat part of it
-        u = p @ wall.tangent
-        width = np.percentile(u, 98) - np.percentile(u, 2)
-        top, bottom = np.percentile(p[:, 2], 98) - floor, np.percentile(p[:, 2], 2) - floor
-        if (cfg.door_width_m[0] <= width <= cfg.door_width_m[1] and cfg.door_height_m[0] <= top <= cfg.door_height_m[1]
-                and bottom <= cfg.door_max_bottom_m):
+        if np.mean(np.abs(part.normals @ wall.normal) > 0.8) < 0.5:
+            continue  # not facing along the wall: furniture against it
+        if np.median(d) <= cfg.door_max_offset_m and _door_sized(p, wall, floor, cfg):
             return "door"
-        return None
+        thickness = np.percentile(d, 95) - np.percentile(d, 5)
+        if thickness <= cfg.thin_m and np.percentile(np.abs(d), 95) <= cfg.wall_attached_m:
+            return None
     return "object"
+
+
+def _door_sized(points: np.ndarray, wall: Wall, floor: float, cfg: VolumeSegmenterConfig) -> bool:
+    u = points @ wall.tangent
+    width = np.percentile(u, 98) - np.percentile(u, 2)
+    top, bottom = np.percentile(points[:, 2], 98) - floor, np.percentile(points[:, 2], 2) - floor
+    return bool(cfg.door_width_m[0] <= width <= cfg.door_width_m[1]
+                and cfg.door_height_m[0] <= top <= cfg.door_height_m[1] and bottom <= cfg.door_max_bottom_m)
+
+
+def _flush_doors(surface: SurfaceVoxels, wall_mask: np.ndarray, structure: FusedStructure,
+                 cfg: VolumeSegmenterConfig) -> list[np.ndarray]:
+    """Door leaves flush with a wall, told apart by their colour: door-sized regions of a
+    wall's surface whose colour differs from the wall's. Returns their voxel keys."""
+    from scipy import ndimage
+
+    out: list[np.ndarray] = []
+    floor = structure.floor_z or 0.0
+    cell = 0.05
+    for w in structure.walls:
+        d = w.distance(surface.points)
+        on = wall_mask & (np.abs(d) < structure.config.wall_band_m)
+        if np.count_nonzero(on) < 200:
+            continue
+        idx = np.flatnonzero(on)
+        on[idx[~w.in_segments(surface.points[idx] @ w.tangent, margin=0.05)]] = False
+        idx = np.flatnonzero(on)
+        if len(idx) < 200:
+            continue
+        rgb = surface.colors[idx].astype(np.float64)
+        uz = np.stack([surface.points[idx] @ w.tangent, surface.points[idx, 2] - floor], 1)
+        ij = np.floor(uz / cell).astype(np.int64)
+        ij -= ij.min(0)
+        shape = tuple(ij.max(0) + 1)
+        flat = np.ravel_multi_index(ij.T, shape)
+        counts = np.bincount(flat, minlength=int(np.prod(shape)))
+        mean = np.stack([np.bincount(flat, rgb[:, c], minlength=counts.size) for c in range(3)], 1)
+        occupied = counts > 0
+        mean[occupied] /= counts[occupied, None]
+        # The wall's colour: the median over its cells, away from the floor (skirting).
+        body = occupied & (np.unravel_index(np.arange(counts.size), shape)[1] * cell > 0.3)
+        if np.count_nonzero(body) < 50:
+            continue
+        ref = np.median(mean[body], axis=0)
+        odd = occupied & (np.linalg.norm(mean - ref, axis=1) > cfg.door_colour_distance)
+        labels, n = ndimage.label(odd.reshape(shape), structure=np.ones((3, 3), bool))
+        for lab in range(1, n + 1):
+            cells = np.flatnonzero(labels.ravel() == lab)
+            if len(cells) * cell * cell < 0.3:  # under a third of a door's area
+                continue
+            keys = surface.keys[idx[np.isin(flat, cells)]]
+            if _door_sized(surface.points[np.isin(surface.keys, keys)], w, floor, cfg):
+                out.append(keys)
+    return out
 
 
 def _beside(wall: Wall, points: np.ndarray) -> bool:

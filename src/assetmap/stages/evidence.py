@@ -29,8 +29,9 @@ class EvidenceConfig:
 
     enabled: bool = True
     """Test candidates for support and free space (False: an ablation)."""
-    min_coverage: float = 0.2
-    """Least share of the asset's visible surface with an observed point near it."""
+    min_coverage: float = 0.0
+    """Least share of the asset's visible surface with an observed point near it (0: not
+    tested; on the benchmark correct fits reached as low as 0.13, wrong ones 0.2)."""
     max_seen_through: float = 0.15
     """Most share of the in-view observations of the asset's surface that saw through it."""
     min_in_view: int = 30

@@ -70,13 +70,17 @@ class FittingStage:
         fit = self.fits.get(s.slot_id)
         if fit is None:
             return True
-        if force:
-            return s.n_points > (1.0 + cfg.final_refit_growth) * fit.n_points
-        return fit.version != s.version and s.n_points > (1.0 + cfg.refit_growth) * fit.n_points
+        growth = cfg.final_refit_growth if force else cfg.refit_growth
+        if fit.version == s.version:
+            return False
+        # Grown, or shrunk (a fused-map part split off), by the growth fraction.
+        return s.n_points > (1.0 + growth) * fit.n_points or fit.n_points > (1.0 + growth) * s.n_points
 
-    def fit(self, slots: dict[int, SlotState], floor_z: float | None, force: bool = False) -> FitUpdate:
+    def fit(self, slots: dict[int, SlotState], floor_z: float | None, force: bool = False,
+            exclusive: frozenset[str] = frozenset()) -> FitUpdate:
         """Fit the slots that are due (``force``: the end of the run's rule); slots merged
-        away lose their candidates."""
+        away lose their candidates. ``exclusive``: categories only slots labelled so may
+        take (the segmenter finds them itself)."""
         import open3d as o3d
 
         self.registration.floor_z = floor_z
@@ -95,7 +99,7 @@ class FittingStage:
             # Seeded by the slot (ours and Open3D's global generator, which FGR's tuple test
             # draws from), so a resumed run refits a slot exactly as the uninterrupted one.
             o3d.utility.random.seed(sid)
-            source, scores = self.retrieval.candidates_for(slot, category, floor_z)
+            source, scores = self.retrieval.candidates_for(slot, category, floor_z, exclusive)
             try:
                 regs = explain(slot, self.models, source, self.registration, self.config.explain,
                                np.random.default_rng(sid))

@@ -50,6 +50,8 @@ class Perception(Protocol):
 
     name: str
     slots: dict[int, SlotState]
+    exclusive: frozenset[str]
+    """Categories this stage labels itself: an unlabelled slot is never one of them."""
 
     @property
     def floor_z(self) -> float | None: ...
@@ -121,6 +123,8 @@ class StructureStage:
 class FramePerception:
     """A per-frame segmenter feeding the slot tracker."""
 
+    exclusive: frozenset[str] = frozenset()
+
     def __init__(self, segmenter: Segmenter, tracker: TrackerConfig, structure: StructureConfig, frames):
         self.segmenter = segmenter
         self.name = segmenter.name
@@ -176,6 +180,7 @@ class VolumePerception:
     """Slots from the segments of the world volume (see the module docstring)."""
 
     name = "geometric"
+    exclusive = frozenset({"door"})  # doors are found in the walls
 
     def __init__(self, config: VolumeSegmenterConfig, volume: WorldVolume):
         self.config = config

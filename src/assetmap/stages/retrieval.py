@@ -55,11 +55,13 @@ class RetrievalStage:
         category = self._canonical(slot.label)
         return category if category in self._categories else NOT_IN_LIBRARY
 
-    def candidates_for(self, slot: Slot, category: str | None,
-                       floor_z: float | None) -> tuple[CandidateSource, dict[str, float]]:
+    def candidates_for(self, slot: Slot, category: str | None, floor_z: float | None,
+                       exclude: frozenset[str] = frozenset()) -> tuple[CandidateSource, dict[str, float]]:
         """The candidate source registration's ``explain`` asks, round by round (the
         whole slot first, then the parts it left unexplained), and the dict it fills with
-        every returned asset's best retrieval score."""
+        every returned asset's best retrieval score. ``exclude``: categories an
+        unrestricted search never returns (those the segmenter labels itself, like doors
+        found in walls)."""
         whole: list[AssetMatch] | None = None
         n = slot.n_points
         best: dict[str, float] = {}
@@ -76,7 +78,7 @@ class RetrievalStage:
                     embedding = embedder.embed_points(slot.points_world[indices], colors, floor_z)
                     if embedding is None:  # an image embedder: the whole slot's candidates
                         return list(whole or [])
-                matches = self._with_categories(embedding, category)
+                matches = self._with_categories(embedding, category, exclude)
                 if len(indices) == n:
                     whole = matches
                 for m in matches:
@@ -87,13 +89,19 @@ class RetrievalStage:
 
         return source, best
 
-    def _with_categories(self, embedding: np.ndarray, category: str | None) -> list[AssetMatch]:
+    def _with_categories(self, embedding: np.ndarray, category: str | None,
+                         exclude: frozenset[str] = frozenset()) -> list[AssetMatch]:
         """Top-k for ``embedding`` (in ``category``), plus the best few of every category."""
         ec, index = self.explain, self.retriever.index
-        matches = index.search(embedding, ec.k, category)
+        if category is None and exclude:
+            matches = [m for cat in sorted(self._categories - exclude) for m in index.search(embedding, ec.k, cat)]
+            matches = [AssetMatch(m.asset_id, m.score, r) for r, m in
+                       enumerate(sorted(matches, key=lambda m: (-m.score, m.asset_id))[: ec.k])]
+        else:
+            matches = index.search(embedding, ec.k, category)
         seen = {m.asset_id for m in matches}
         if category is None and ec.per_category_k > 0:
-            for cat in sorted(self._categories):
+            for cat in sorted(self._categories - exclude):
                 for m in index.search(embedding, ec.per_category_k, cat):
                     if m.asset_id not in seen:
                         seen.add(m.asset_id)

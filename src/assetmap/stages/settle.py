@@ -88,13 +88,27 @@ def assemble_map(kept: list[Candidate], evidence: SlotEvidence, metadata: dict[s
     return PlacedMap(SceneMap(objects=objects, metadata=dict(metadata)), placed)
 
 
+@dataclass
+class SettleOutcome:
+    """What a settler did.
+
+    Attributes:
+        scene: the settled map.
+        report: JSON-able record of what settling did (no wall-clock times).
+        timings: wall-clock seconds by part, for timings.json.
+    """
+
+    scene: SceneMap
+    report: dict[str, Any] = field(default_factory=dict)
+    timings: dict[str, float] = field(default_factory=dict)
+
+
 class Settler(Protocol):
     """A physics backend of the settle stage."""
 
     name: str
 
-    def settle(self, placed: PlacedMap, request: SettleRequest) -> tuple[SceneMap, dict[str, Any]]:
-        """The settled map and a JSON-able report of what settling did."""
+    def settle(self, placed: PlacedMap, request: SettleRequest) -> SettleOutcome:
         ...
 
 
@@ -108,6 +122,10 @@ class SettleRequest:
         evidence: slot id -> (frames that observed it, its number of points).
         alternatives: kept candidate id -> the duplicates reconciliation suppressed for it.
         floor_z: the floor height, metres (world z).
+        walls: the wall planes (``metadata.walls`` dicts).
+        cameras_xy: (K, 2) camera positions (inside the room: which side of a wall it is).
+        free_space: (N, 3) world points -> (N,) bool observed empty, or None.
+        room: shapely geometry of the observed floor, or None.
         cache_dir: where colliders are cached (the library's ``.collision``), or None.
     """
 
@@ -116,6 +134,10 @@ class SettleRequest:
     evidence: SlotEvidence
     alternatives: Mapping[int, list[Candidate]]
     floor_z: float
+    walls: list[dict] = field(default_factory=list)
+    cameras_xy: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    free_space: Callable[[np.ndarray], np.ndarray] | None = None
+    room: Any = None
     cache_dir: Path | None = None
 
 
@@ -132,8 +154,8 @@ class NoSettler:
     def from_config(cls, config, context) -> NoSettler:
         return cls()
 
-    def settle(self, placed: PlacedMap, request: SettleRequest) -> tuple[SceneMap, dict[str, Any]]:
-        return placed.scene, {}
+    def settle(self, placed: PlacedMap, request: SettleRequest) -> SettleOutcome:
+        return SettleOutcome(placed.scene)
 
 
 class PyBulletSettler:
@@ -157,22 +179,22 @@ class PyBulletSettler:
 
         return cls(config.settle or SettleConfig())
 
-    def settle(self, placed: PlacedMap, request: SettleRequest) -> tuple[SceneMap, dict[str, Any]]:
-        from assetmap.physics.plausibility import settle_report
+    def settle(self, placed: PlacedMap, request: SettleRequest) -> SettleOutcome:
         from assetmap.physics.settle import settle_with_reranking
+        from assetmap.physics.walls import walls_to_structure
 
         if not placed.scene.objects:
-            return placed.scene, {}
+            return SettleOutcome(placed.scene)
         cfg = dataclasses.replace(self.config, floor_z=request.floor_z)
         if cfg.cache_dir is None:
             cfg.cache_dir = request.cache_dir
         current = placed
         tried: set[int] = set()
 
-        def rerank(settled: SceneMap, moved: list[int]) -> SceneMap | None:
+        def rerank(settled: SceneMap, unresolved: list[int]) -> SceneMap | None:
             nonlocal current
             replaced: dict[int, Candidate] = {}
-            for oid in moved:
+            for oid in unresolved:
                 kept = current.candidates.get(oid)
                 if kept is None:
                     continue
@@ -184,8 +206,8 @@ class PyBulletSettler:
                 alt = options[0]
                 tried.add(alt.cand_id)
                 replaced[oid] = alt
-                log.info("object %d (%s) moved into free space; trying %s instead", oid, kept.asset.asset_id,
-                         alt.asset.asset_id)
+                log.info("object %d (%s) could not be settled within the motion caps; trying %s instead", oid,
+                         kept.asset.asset_id, alt.asset.asset_id)
             if not replaced:
                 return None
             # The other objects and the replaced ones keep their ids, so the points each
@@ -195,11 +217,15 @@ class PyBulletSettler:
             current = assemble_map(list(kept_now.values()), request.evidence, placed.scene.metadata, ids)
             return current.scene
 
-        result = settle_with_reranking(placed.scene, request.mesh_for, rerank, cfg,
-                                       object_points=_ObjectPoints(lambda: current, request.slot_points))
+        height = max([w["z_range"][1] for w in request.walls if "z_range" in w] + [2.5]) - request.floor_z
+        structure = walls_to_structure(request.walls, request.floor_z, height, inside_xy=request.cameras_xy) \
+            if request.walls and len(request.cameras_xy) else []
+        result = settle_with_reranking(placed.scene, request.mesh_for, rerank, cfg, structure,
+                                       object_points=_ObjectPoints(lambda: current, request.slot_points),
+                                       free_space=request.free_space, room=request.room)
         settled = result.scene_map
-        settled.metadata["physics"] = settle_report(placed.scene, result, request.mesh_for, cfg)
-        return settled, result.to_dict()
+        settled.metadata["physics"] = result.report()
+        return SettleOutcome(settled, result.to_dict(), {f"settle_{k}": v for k, v in result.timings.to_dict().items()})
 
 
 class _ObjectPoints(Mapping):
