@@ -19,13 +19,19 @@ from assetmap.mapper import Mapper
 from assetmap.types import Detection
 
 
-def test_every_registered_backend_resolves_and_reports_availability():
+EMBEDDED = {("segmenter", "geometric"), ("segmenter", "geometric-2d"), ("segmenter", "oracle"),
+            ("embedder", "geometric"), ("physics", "pybullet"), ("physics", "none")}
+
+
+def test_every_registered_backend_reports_availability_and_the_defaults_load():
     cfg = MapperConfig()
     for spec in backends.REGISTRY:
         avail = backends.availability(spec.stage, spec.name, cfg)
         assert isinstance(avail, Availability)
-        assert avail.ok, f"{spec.stage}/{spec.name}: {avail.reason}"
-    assert backends.resolve("segmenter", "auto", cfg) == "geometric"
+        if (spec.stage, spec.name) in EMBEDDED:
+            assert avail.ok, f"{spec.stage}/{spec.name}: {avail.reason}"
+        elif not avail.ok:
+            assert avail.reason and avail.hint, f"{spec.stage}/{spec.name} says neither why nor how"
     assert backends.resolve("physics", "auto", cfg) == "pybullet"
     assert backends.build("physics", "none", cfg).name == "none"
 

@@ -16,6 +16,7 @@ from assetmap.registration import (
     is_accepted,
     prepare_slot,
     rank_candidates,
+    refine_scale,
     register,
     registration_score,
 )
@@ -56,7 +57,7 @@ def test_register_recovers_a_known_pose(family, params, order, yaw):
     assert np.linalg.norm(reg.T_world_asset[:2, 3] - t[:2]) < 0.03
     assert reg.T_world_asset[2, 3] == pytest.approx(0.0)  # standing on the floor
     assert reg.fitness > 0.9 and reg.rmse < 0.02 and reg.coverage > 0.6
-    np.testing.assert_allclose(reg.scale, 1.0)
+    np.testing.assert_allclose(reg.scale, 1.0, atol=0.02)  # the exact asset keeps its size
 
 
 def test_scale_search_finds_a_larger_variant():
@@ -89,6 +90,28 @@ def test_rank_candidates_prefers_the_asset_that_explains_the_points(tmp_path):
     assert ranked[0].asset_id == "chair_t"
     scores = [registration_score(r) for r in ranked]
     assert scores == sorted(scores, reverse=True)
+
+
+@pytest.mark.parametrize(("family", "params", "stretch"), [
+    ("table", {"w": 1.2, "d": 0.7, "h": 0.74}, (1.25, 1.0, 1.0)),
+    ("cabinet", {"w": 0.8, "d": 0.45, "h": 1.0}, (1.0, 1.2, 0.85)),
+])
+def test_register_fits_the_size_of_an_object_that_is_not_the_asset(family, params, stretch):
+    """The object is the asset stretched along its own axes: the fitted scale follows."""
+    rng = np.random.default_rng(3)
+    mesh = toy_mesh(family, params)
+    seen = mesh.copy()
+    seen.apply_scale(stretch)
+    T = yaw_transform(0.6, [2.0, 1.0, 0.0])
+    points, _, views = observe(seen, T, rng, n_views=3, azimuth_rad=0.6, spread_rad=1.8, noise_m=0.003)
+    cfg = RegistrationConfig()
+    slot = prepare_slot(points, cfg, views, rng)
+    plain = register(slot, mesh, cfg, rng, asset_id=family)
+    reg = refine_scale(slot, mesh, plain, cfg)
+    assert is_accepted(reg)
+    np.testing.assert_allclose(reg.scale, stretch, atol=0.06)
+    assert np.linalg.norm(reg.T_world_asset[:2, 3] - T[:2, 3]) < 0.05
+    assert registration_score(reg) > registration_score(plain)
 
 
 def test_explain_table_with_tucked_chair_returns_two(tmp_path):

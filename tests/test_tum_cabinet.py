@@ -23,27 +23,6 @@ pytestmark = pytest.mark.skipif(not (FIXTURE / "rgb.txt").is_file(),
                                 reason=f"TUM cabinet fixture not found at {FIXTURE}")
 
 
-@pytest.fixture(scope="module")
-def cabinet_library(tmp_path_factory):
-    """A small library: drawer cabinets of plausible office sizes, a tall cabinet, and a
-    few chairs and tables that must not be placed."""
-    from assetmap.assets.library import AssetLibrary
-    from assetmap.assets.procedural import generate, library_specs
-
-    lib = AssetLibrary.create(tmp_path_factory.mktemp("cabinets"))
-    for k, (w, d, h, n) in enumerate([(0.8, 0.5, 0.62, 3), (0.9, 0.55, 0.66, 4), (0.45, 0.55, 0.64, 3)]):
-        a = generate("drawer_unit", {"width": w, "depth": d, "height": h, "n_drawers": n, "casters": False})
-        lib.add_mesh(f"drawers_{k}", a.mesh, a.category, a.label, a.params, source="procedural", save=False)
-    a = generate("cabinet", {})
-    lib.add_mesh("cabinet_tall", a.mesh, a.category, a.label, a.params, source="procedural", save=False)
-    for asset_id, family, params in library_specs(0):
-        if family in ("office_chair", "stacking_chair", "side_table", "desk") and asset_id.endswith("_00"):
-            a = generate(family, params)
-            lib.add_mesh(asset_id, a.mesh, a.category, a.label, a.params, source="procedural", save=False)
-    lib.save()
-    return AssetLibrary.load(lib.root)
-
-
 def test_reader_loads_the_fixture():
     src = TumSource(FIXTURE)
     assert len(src) == 58
@@ -54,18 +33,22 @@ def test_reader_loads_the_fixture():
 
 
 @pytest.mark.slow
-def test_the_cabinet_is_mapped(cabinet_library, tmp_path):
+def test_the_cabinet_is_mapped_with_the_default_library(library, tmp_path):
+    """The default procedural library (``assetmap assets build``), not one picked for the
+    fixture: none of its storage assets is this cabinet (0.85 m wide; the library's drawer
+    units are 0.6 m), so the fitted per-axis scale matters. Measured: IoU 0.72."""
     gt = json.loads((FIXTURE / "gt_box.json").read_text())["objects"][0]["bbox"]
     gt_box = OrientedBox.from_yaw(gt["center"], gt["size"], gt["yaw"])
-    result = run_sequence(TumSource(FIXTURE), cabinet_library, MapperConfig(), tmp_path)
+    result = run_sequence(TumSource(FIXTURE), library, MapperConfig(), tmp_path)
     canon = LabelCanonicalizer()
     storage = [o for o in result.scene.objects if o.category == "storage"]
     evaluated = [o for o in result.scene.objects if canon(o.label) in ("chair", "table", "door")]
     ious = [iou3d(o.box, gt_box) for o in storage]
     on_cabinet = [i for i in ious if i > 0]
     found = [(o.asset_id, round(i, 2), o.box.center.round(2).tolist()) for o, i in zip(storage, ious, strict=True)]
-    # Exactly one storage object on the cabinet, and it fits it well. (The room holds
-    # other furniture and walls further off, which the fixture's box does not cover.)
+    # Exactly one storage object on the cabinet, and it fits it well (issue 10's first bar
+    # 0.5; its target 0.7). The room holds other furniture further off, which the
+    # fixture's box does not cover; none of it may be a chair, table or door.
     assert len(on_cabinet) == 1, f"storage objects on the cabinet: {found}"
     assert on_cabinet[0] >= 0.5, f"storage objects: {found}"
     assert evaluated == [], f"spurious: {[(o.label, o.box.center.round(2).tolist()) for o in evaluated]}"

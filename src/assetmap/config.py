@@ -42,6 +42,9 @@ class FrameConfig:
     max_speed_mps: float = 3.0
     """Frames whose pose implies a faster motion than this since the last frame are skipped
     (an odometry jump); with equal timestamps, a 30 Hz frame interval is assumed."""
+    jump_accept_after: int = 5
+    """After a jump, once this many consecutive frames move plausibly among themselves,
+    their poses are accepted (the odometry was reset, not broken)."""
 
     def __post_init__(self) -> None:
         if self.stride < 1:

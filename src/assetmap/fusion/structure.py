@@ -118,6 +118,10 @@ class FusedStructure:
     config: FusedStructureConfig = field(default_factory=FusedStructureConfig)
     floor_z: float | None = None
     walls: list[Wall] = field(default_factory=list)
+    floor_tilt: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    """(2,) slope of the floor plane, dz/dx and dz/dy (a gravity estimate a degree off
+    puts a floor 3 cm higher 2 m away); the floor is ``z = floor_z + tilt . (xy - centre)``."""
+    floor_centre: np.ndarray = field(default_factory=lambda: np.zeros(2))
 
     def update(self, surface: SurfaceVoxels, cameras_world: np.ndarray, seed: int = 0) -> None:
         """Refit floor and walls on the whole surface; ``cameras_world`` (K, 3) are the
@@ -163,8 +167,26 @@ class FusedStructure:
         if len(big) == 0:
             return
         lo = edges[big[0]]
-        near = z[(z > lo - 0.03) & (z < lo + 0.04)]
-        self.floor_z = float(np.median(near))
+        pts = surface.points[up][(z > lo - 0.04) & (z < lo + 0.06)].astype(np.float64)
+        centre = pts[:, :2].mean(0)
+        tilt = np.zeros(2)
+        height = float(np.median(pts[:, 2]))
+        for _ in range(2):  # a robust plane z = h + tilt . (xy - centre)
+            resid = pts[:, 2] - height - (pts[:, :2] - centre) @ tilt
+            near = np.abs(resid) < 0.03
+            if np.count_nonzero(near) < 100:
+                break
+            A = np.c_[np.ones(np.count_nonzero(near)), pts[near, :2] - centre]
+            sol, *_ = np.linalg.lstsq(A, pts[near, 2], rcond=None)
+            height, tilt = float(sol[0]), sol[1:]
+        if np.hypot(*tilt) > np.tan(np.radians(5)):
+            tilt = np.zeros(2)  # not a floor plane: keep it level
+        self.floor_z, self.floor_tilt, self.floor_centre = height, tilt, centre
+
+    def height(self, points: np.ndarray) -> np.ndarray:
+        """(N,) height of (N, 3) world points above the (tilted) floor plane."""
+        floor = self.floor_z if self.floor_z is not None else 0.0
+        return points[:, 2] - floor - (points[:, :2] - self.floor_centre) @ self.floor_tilt
 
     def _refit(self, wall: Wall, pts: np.ndarray, context: np.ndarray, cameras: np.ndarray) -> Wall | None:
         """The wall refitted on its inliers, with its segments; None if it is no wall."""
@@ -214,12 +236,15 @@ class FusedStructure:
         z = inl[in_seg, 2]
         return Wall(normal, offset, segments, (float(z.min()), float(z.max())), int(np.count_nonzero(in_seg)))
 
-    def mask(self, points: np.ndarray) -> np.ndarray:
-        """(N,) bool: which (N, 3) world points are floor, ceiling-level or wall."""
+    def mask(self, points: np.ndarray, normals: np.ndarray | None = None) -> np.ndarray:
+        """(N,) bool: which (N, 3) world points are floor, ceiling-level or wall; with
+        (N, 3) normals, up-facing surface a little higher than the margin is floor too
+        (real floors are not flat to the centimetre)."""
         cfg = self.config
-        floor = self.floor_z if self.floor_z is not None else 0.0
-        z = points[:, 2]
-        mask = (z < floor + cfg.floor_margin_m) | (z > floor + cfg.max_object_height_m)
+        h = self.height(points)
+        mask = (h < cfg.floor_margin_m) | (h > cfg.max_object_height_m)
+        if normals is not None:
+            mask |= (h < 2 * cfg.floor_margin_m) & (normals[:, 2] > 0.95)
         for w in self.walls:
             near = np.abs(w.distance(points)) < cfg.wall_band_m
             if near.any():
@@ -227,10 +252,13 @@ class FusedStructure:
         return mask
 
     def to_dict(self) -> dict:
-        return {"floor_z": self.floor_z, "walls": [w.to_dict() for w in self.walls]}
+        return {"floor_z": self.floor_z, "floor_tilt": self.floor_tilt.tolist(),
+                "floor_centre": self.floor_centre.tolist(), "walls": [w.to_dict() for w in self.walls]}
 
     def load_dict(self, d: dict) -> None:
         self.floor_z = d.get("floor_z")
+        self.floor_tilt = np.asarray(d.get("floor_tilt", [0.0, 0.0]), float)
+        self.floor_centre = np.asarray(d.get("floor_centre", [0.0, 0.0]), float)
         self.walls = [Wall.from_dict(w) for w in d.get("walls", [])]
 
 

@@ -110,7 +110,7 @@ def segment_surface(surface: SurfaceVoxels, occupied_world: np.ndarray, structur
     """
     if len(surface) == 0:
         return []
-    wall = structure.mask(surface.points)
+    wall = structure.mask(surface.points, surface.normals)
     doors = _flush_doors(surface, wall, structure, config)
     for keys in doors:
         wall[np.isin(surface.keys, keys)] = False
@@ -265,9 +265,8 @@ def _shell(object_points: np.ndarray, occupied: np.ndarray, structure: FusedStru
     if len(occupied) == 0:
         return occupied
     cfg = structure.config
-    floor = structure.floor_z or 0.0
-    z = occupied[:, 2]
-    keep = (z > floor + cfg.floor_margin_m) & (z < floor + cfg.max_object_height_m)
+    h = structure.height(occupied)
+    keep = (h > cfg.floor_margin_m) & (h < cfg.max_object_height_m)
     behind = np.zeros(len(occupied), bool)
     for w in structure.walls:
         d = w.distance(occupied)

@@ -15,6 +15,7 @@ from assetmap.registration.register import (
     SlotCloud,
     is_accepted,
     prepare_slot,
+    refine_scale,
     register,
     registration_score,
 )
@@ -28,6 +29,6 @@ from assetmap.registration.rerank import (
 
 __all__ = [
     "MIN_SLOT_POINTS", "AssetModel", "CandidateSource", "ExplainConfig", "ModelCache", "RegistrationConfig", "SlotCloud",
-    "explain", "explained_mask", "is_accepted", "prepare_slot", "rank_candidates", "register",
+    "explain", "explained_mask", "is_accepted", "prepare_slot", "rank_candidates", "refine_scale", "register",
     "registration_score",
 ]

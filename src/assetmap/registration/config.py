@@ -59,6 +59,14 @@ class RegistrationConfig:
     (fragile: a low camera often does not see the bottom of an object)."""
     scales: tuple[float, ...] = ()
     """Uniform scales to try around the best pose (e.g. (0.9, 1.0, 1.1)); empty = scale 1 only."""
+    fit_scale: bool = True
+    """Fit a per-axis scale of the chosen candidate to the observation (kept if it scores better)."""
+    scale_range: tuple[float, float] = (0.75, 1.33)
+    """Bounds of each fitted axis scale."""
+    scale_prior: float = 0.1
+    """Pull of the fitted scales toward 1 (0: none)."""
+    scale_rounds: int = 3
+    """Scale updates, each followed by a short pose ICP."""
     sample_spacing_m: float = 0.008
     """Mean spacing of the uniform surface samples of an asset mesh (cached per asset), metres."""
     max_model_samples: int = 60000

@@ -26,6 +26,8 @@ yaw; z is the floor height, optionally solved too) and an optional uniform scale
    within ``inlier_m``. Fitness penalises an asset too small for the points, coverage
    one with parts that should have been seen and were not.
 5. Optional uniform **scale search**: steps 1-4 are run at every scale, the best kept.
+6. **Per-axis scale** (:func:`refine_scale`, for the chosen candidate): its asset is
+   stretched or shrunk along its own axes to the observation, kept when it scores better.
 """
 
 from __future__ import annotations
@@ -45,7 +47,8 @@ from assetmap.types import Registration
 
 log = logging.getLogger(__name__)
 
-__all__ = ["MIN_SLOT_POINTS", "SlotCloud", "is_accepted", "prepare_slot", "register", "registration_score"]
+__all__ = ["MIN_SLOT_POINTS", "SlotCloud", "is_accepted", "prepare_slot", "refine_scale", "register",
+           "registration_score"]
 
 MIN_SLOT_POINTS = 20
 """Fewest slot points (after downsampling) that registration accepts."""
@@ -176,6 +179,18 @@ def register(slot_points_world: np.ndarray | SlotCloud, asset, config: Registrat
     return best[1]
 
 
+def refine_scale(slot: SlotCloud, asset, reg: Registration, config: RegistrationConfig | None = None,
+                 rng: np.random.Generator | None = None) -> Registration:
+    """``reg`` with a per-axis scale fitted to the slot (:func:`_fit_scale`), or ``reg``
+    itself when that does not score better. Applied to the chosen candidate only: the
+    choice among assets is made at their own size, so a stretched asset of the wrong kind
+    cannot win by covering what a better-shaped one explains."""
+    config = config or RegistrationConfig()
+    model = _as_model(asset, config, rng if rng is not None else np.random.default_rng(0), reg.asset_id)
+    scaled_score, scaled = _fit_scale(slot, model, reg, config, reg.asset_id)
+    return scaled if scaled_score > registration_score(reg, config) else reg
+
+
 # -- internals ----------------------------------------------------------------------------
 
 
@@ -251,9 +266,9 @@ def _icp(P: np.ndarray, model: AssetModel, yaw: float, t: np.ndarray, scale: flo
     for it, d_max in enumerate(distances):
         q = _to_asset(P, yaw, t, scale)
         if it >= len(distances) - exact_last:
-            dist, idx = model.tree.query(q, distance_upper_bound=d_max / scale)
+            dist, idx = model.tree.query(q, distance_upper_bound=d_max / _smin(scale))
         else:
-            dist, idx = model.nearest(q, d_max / scale)
+            dist, idx = model.nearest(q, d_max / _smin(scale))
         ok = dist < np.inf
         n_fwd = int(ok.sum())
         if n_fwd < 3:
@@ -374,13 +389,14 @@ def _fit(P: np.ndarray, model: AssetModel, yaw: float, t: np.ndarray, scale: flo
     k-d tree, else the model's approximate lookup table)."""
     q = _to_asset(P, yaw, t, scale)
     if exact:
-        dist, _ = model.tree.query(q, distance_upper_bound=inlier_m / scale)
+        dist, _ = model.tree.query(q, distance_upper_bound=inlier_m / _smin(scale))
     else:
-        dist, _ = model.nearest(q, inlier_m / scale)
-    ok = np.isfinite(dist)
+        dist, _ = model.nearest(q, inlier_m / _smin(scale))
+    dist = dist * _smin(scale)
+    ok = dist < inlier_m
     if not ok.any():
         return 0.0, inlier_m
-    return float(ok.mean()), float(np.sqrt(np.mean((dist[ok] * scale) ** 2)))
+    return float(ok.mean()), float(np.sqrt(np.mean(dist[ok] ** 2)))
 
 
 def _quick_score(slot: SlotCloud, model: AssetModel, yaw: float, t: np.ndarray, scale: float,
@@ -406,8 +422,82 @@ def _refine_and_score(slot: SlotCloud, model: AssetModel, yaw: float, t: np.ndar
     fit, rmse = _fit(slot.points, model, yaw, t, scale, config.inlier_m)
     T = yaw_transform(yaw, t)
     coverage = _coverage(slot, model, T, scale, config)
-    reg = Registration(aid, T, np.full(3, scale), fit, rmse, coverage)
+    reg = Registration(aid, T, np.broadcast_to(scale, (3,)).copy(), fit, rmse, coverage)
     return registration_score(reg, config), reg
+
+
+def _smin(scale) -> float:
+    """The smallest axis scale (distance bounds in the asset frame)."""
+    return float(np.min(scale))
+
+
+def _fit_scale(slot: SlotCloud, model: AssetModel, reg: Registration, config: RegistrationConfig,
+               aid: str) -> tuple[float, Registration]:
+    """Per-axis scale of a placed asset, fitted to the observation (objects that are not
+    exact copies of an asset: another length of sofa, a taller shelf).
+
+    Alternates a least-squares scale update, in the asset frame, on the same pairs as ICP
+    (slot points to their nearest asset sample: the asset grows to reach what was seen;
+    visible asset samples to their nearest slot point: it shrinks where nothing was seen),
+    about the pairs' centroid horizontally and about the floor vertically, pulled toward
+    1 by ``scale_prior``; with short pose ICP runs between. Returns the rescored result.
+    """
+    lo, hi = config.scale_range
+    yaw = float(np.arctan2(reg.T_world_asset[1, 0], reg.T_world_asset[0, 0]))
+    t = reg.T_world_asset[:3, 3].copy()
+    c, s_ = np.cos(yaw), np.sin(yaw)
+    # Start from the extents: an observation wider than the asset (or a top seen higher)
+    # says how much bigger it is; the pairs below refine it both ways.
+    R = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
+    q = (slot.dense - t) @ R
+    q_lo, q_hi = np.percentile(q, 1, axis=0), np.percentile(q, 99, axis=0)
+    m_lo, m_hi = model.points.min(axis=0), model.points.max(axis=0)
+    scale = np.ones(3)
+    for a in range(2):
+        span = m_hi[a] - m_lo[a]
+        if span > 0.05:
+            scale[a] = np.clip(max(1.0, (q_hi[a] - q_lo[a]) / span), lo, hi)
+    if m_hi[2] > 0.05 and q_hi[2] > 0.5 * m_hi[2]:
+        scale[2] = np.clip(q_hi[2] / m_hi[2], lo, hi)
+    yaw, t = _icp(slot.points, model, yaw, t, scale, [2 * config.icp_distance_m] * 4, config.fit_z, slot, config)
+    c, s_ = np.cos(yaw), np.sin(yaw)
+    for _ in range(config.scale_rounds):
+        R = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
+        q = (slot.points - t) @ R  # slot points in the asset frame (unscaled axes)
+        dist, mi = model.tree.query(q / scale, distance_upper_bound=2 * config.icp_distance_m / _smin(scale))
+        ok = np.isfinite(dist)
+        Q, M = [q[ok]], [model.points[mi[ok]]]
+        vis = np.flatnonzero(_facing(slot, model, R, t, scale, config))
+        if len(vis):
+            vp = model.sub_points[vis]
+            dr, ir = slot.tree.query((vp * scale) @ R.T + t, distance_upper_bound=2 * config.icp_distance_m)
+            okr = np.isfinite(dr)
+            Q.append((slot.dense[ir[okr]] - t) @ R)
+            M.append(vp[okr])
+        Q, M = np.concatenate(Q), np.concatenate(M)
+        if len(Q) < 20:
+            break
+        new = np.ones(3)
+        for a in range(3):
+            if a < 2:
+                mq, mm = Q[:, a] - Q[:, a].mean(), M[:, a] - M[:, a].mean()
+            else:
+                mq, mm = Q[:, a], M[:, a]  # about the floor: the asset keeps standing on it
+            den = float(mm @ mm)
+            if den < 1e-6:
+                continue
+            lam = config.scale_prior * den
+            new[a] = float(np.clip((mq @ mm + lam) / (den + lam), lo, hi))
+        # Keep the pairs' horizontal centre where it was while the asset grows or shrinks.
+        centre = M[:, :2].mean(axis=0)
+        t[:2] += R[:2, :2] @ (centre * (scale[:2] - new[:2]))
+        scale = new
+        yaw, t = _icp(slot.points, model, yaw, t, scale, [config.icp_distance_m] * 6, config.fit_z, slot, config)
+        c, s_ = np.cos(yaw), np.sin(yaw)
+    fit, rmse = _fit(slot.points, model, yaw, t, scale, config.inlier_m)
+    T = yaw_transform(yaw, t)
+    out = Registration(aid, T, scale, fit, rmse, _coverage(slot, model, T, scale, config))
+    return registration_score(out, config), out
 
 
 def _visible(slot: SlotCloud, model: AssetModel, T_world_asset: np.ndarray, scale: float,
@@ -430,7 +520,7 @@ def _visible(slot: SlotCloud, model: AssetModel, T_world_asset: np.ndarray, scal
         L = np.linalg.norm(d, axis=1)
         t_hit, _, _ = model.scene.cast(np.broadcast_to(c_a, d.shape), d / L[:, None])
         idx = np.flatnonzero(ok)
-        vis[idx[t_hit >= L - 1.5 * config.voxel_m / scale]] = True
+        vis[idx[t_hit >= L - 1.5 * config.voxel_m / _smin(scale)]] = True
     return vis
 
 

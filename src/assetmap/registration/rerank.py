@@ -17,6 +17,7 @@ from assetmap.registration.register import (
     MIN_SLOT_POINTS,
     is_accepted,
     prepare_slot,
+    refine_scale,
     register,
     registration_score,
 )
@@ -61,7 +62,8 @@ def rank_candidates(slot: Slot, matches: list[AssetMatch], library, config: Regi
 
     Returns:
         Accepted registrations (fitness >= ``min_fitness``), best
-        :func:`~assetmap.registration.register.registration_score` first.
+        :func:`~assetmap.registration.register.registration_score` first; the best one's
+        per-axis scale fitted to the slot (``config.fit_scale``).
     """
     config = config or RegistrationConfig()
     rng = rng if rng is not None else np.random.default_rng(0)
@@ -76,7 +78,10 @@ def rank_candidates(slot: Slot, matches: list[AssetMatch], library, config: Regi
         else:
             log.debug("slot %s: %s rejected (fitness %.2f)", slot.slot_id, m.asset_id, reg.fitness)
     scored.sort(key=lambda s: (-s[0], s[1]))
-    return [r for _, _, r in scored]
+    ranked = [r for _, _, r in scored]
+    if ranked and config.fit_scale:
+        ranked[0] = refine_scale(cloud, cache.get(ranked[0].asset_id), ranked[0], config, rng)
+    return ranked
 
 
 def explained_mask(points_world: np.ndarray, reg: Registration, cache: ModelCache,

@@ -43,8 +43,8 @@ class EvidenceConfig:
 
 
 class EvidenceCheck:
-    """Tests candidates against the world volume; results are cached per candidate and
-    keyframe count (new keyframes are new evidence)."""
+    """Tests candidates against the world volume; results are cached per candidate until
+    a new keyframe arrives (new evidence)."""
 
     def __init__(self, config: EvidenceConfig, volume: WorldVolume, models: ModelCache):
         self.config = config
@@ -61,7 +61,7 @@ class EvidenceCheck:
             return Drop(DropKind.UNSUPPORTED)
         n_kf = len(self.volume.keyframes)
         cached = self._cache.get(c.cand_id)
-        if cached is not None and cached[0] >= 0.8 * n_kf:
+        if cached is not None and cached[0] == n_kf:  # exact: a resumed run decides alike
             return cached[1]
         result = self._free_space(c)
         self._cache[c.cand_id] = (n_kf, result)
