@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from assetmap.backends import BackendUnavailable, package_missing
 from assetmap.geometry.se3 import yaw_transform
 from assetmap.retrieval import (
     AssetIndex,
@@ -128,8 +129,23 @@ def test_bad_input_gives_clear_errors(tmp_path, retriever):
         retriever.query(Slot(5, np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8)))
     with pytest.raises(ValueError, match="empty"):
         AssetIndex.load_or_build(ToyLibrary(tmp_path, []), emb)
-    with pytest.raises(ValueError, match="clip"):
-        make_embedder("clip")
+    # clip is a registered backend; without its package (or weights) it is refused, naming what is missing.
+    if package_missing("torch", "open_clip") is not None:
+        with pytest.raises(BackendUnavailable, match=r"'clip' cannot load: python package '(torch|open_clip)'"):
+            make_embedder("clip")
+    else:
+        with pytest.raises(BackendUnavailable, match=r"'clip' cannot load: CLIP ViT-B-32 weights not found"):
+            make_embedder("clip", _config_with_clip_weights(tmp_path / "absent.safetensors"))
+    with pytest.raises(ValueError, match="unknown embedder backend 'clap'"):
+        make_embedder("clap")
+
+
+def _config_with_clip_weights(path):
+    from assetmap.config import MapperConfig
+
+    cfg = MapperConfig()
+    cfg.retrieval.clip.weights = path
+    return cfg
 
 
 def test_index_cli_builds_then_reuses_and_reports(tmp_path):

@@ -19,11 +19,14 @@ from assetmap.perception.geometric import GeometricSegmenterConfig
 from assetmap.perception.oracle import OracleConfig
 from assetmap.perception.structure import StructureConfig
 from assetmap.perception.volume import VolumeSegmenterConfig
+from assetmap.perception.yoloe import YoloeConfig
 from assetmap.physics.config import SettleConfig
 from assetmap.reconcile.clusters import ReconcileConfig
 from assetmap.registration.config import RegistrationConfig
 from assetmap.registration.rerank import ExplainConfig
+from assetmap.retrieval.clip import ClipEmbedderConfig
 from assetmap.retrieval.embedder import GeometricEmbedderConfig
+from assetmap.retrieval.fused import FusedEmbedderConfig
 from assetmap.retrieval.index import IndexConfig
 from assetmap.stages.evidence import EvidenceConfig
 from assetmap.tracking.slots import TrackerConfig
@@ -67,6 +70,8 @@ class SegmenterConfig:
     """The per-frame depth segmenter."""
     oracle: OracleConfig = field(default_factory=OracleConfig)
     """The ground-truth oracle."""
+    yoloe: YoloeConfig = field(default_factory=YoloeConfig)
+    """YOLOE two-pass open-set segmentation with BoT-SORT ([neural] extra, weights files)."""
 
 
 @dataclass
@@ -79,6 +84,10 @@ class RetrievalConfig:
     """Restrict candidates to the slot's canonical label when the segmenter gives one."""
     geometric: GeometricEmbedderConfig = field(default_factory=GeometricEmbedderConfig)
     """The geometric descriptor."""
+    clip: ClipEmbedderConfig = field(default_factory=ClipEmbedderConfig)
+    """CLIP image embeddings ([neural] extra, a weights file)."""
+    fused: FusedEmbedderConfig = field(default_factory=FusedEmbedderConfig)
+    """Weights of the CLIP and geometric scores of the fused embedder."""
     index: IndexConfig = field(default_factory=IndexConfig)
     """The FAISS index over the library's rendered views."""
 

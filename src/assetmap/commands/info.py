@@ -34,6 +34,7 @@ class Info:
 
 def backend_table():
     """A rich table of every registered backend: stage, name, loads here, why not / how to."""
+    from rich.markup import escape
     from rich.table import Table
 
     from assetmap import backends
@@ -50,7 +51,7 @@ def backend_table():
             avail = backends.Availability(False, f"{type(e).__name__}: {e}")
         default = " (default)" if spec.name == _default(cfg, spec.stage) else ""
         note = spec.summary if avail else f"{avail.reason}" + (f"; {avail.hint}" if avail.hint else "")
-        table.add_row(spec.stage, spec.name + default, "[green]yes[/]" if avail else "[red]no[/]", note)
+        table.add_row(spec.stage, spec.name + default, "[green]yes[/]" if avail else "[red]no[/]", escape(note))
     return table
 
 
