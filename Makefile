@@ -5,8 +5,12 @@ PYTHON ?= python3
 PY      = $(VENV)/bin/python
 STAMP   = $(VENV)/.assetmap-installed
 OUT    ?= demo_out
+# The neural backends' own venv (docs/backends.md): torch, ultralytics, open_clip and
+# sentence-transformers, several GB; `make test` and the core .venv never install them.
+NEURAL_VENV  ?= .venv-neural
+NEURAL_STAMP  = $(NEURAL_VENV)/.assetmap-installed
 
-.PHONY: demo test lint bench install sysdeps clean
+.PHONY: demo test test-neural lint bench install sysdeps clean
 
 install: $(STAMP)
 
@@ -30,6 +34,17 @@ demo: sysdeps $(STAMP)
 
 test: sysdeps $(STAMP)
 	$(VENV)/bin/python -m pytest -q
+
+$(NEURAL_STAMP): pyproject.toml | sysdeps
+	@test -x $(NEURAL_VENV)/bin/python || $(PYTHON) -m venv $(NEURAL_VENV)
+	$(NEURAL_VENV)/bin/python -m pip install -q --upgrade pip
+	$(NEURAL_VENV)/bin/python -m pip install -q -e ".[dev,neural]"
+	@touch $(NEURAL_STAMP)
+
+# The adapters on small random models built offline, and MiniLM on its real weights.
+test-neural: sysdeps $(NEURAL_STAMP)
+	YOLO_CONFIG_DIR=$(CURDIR)/$(NEURAL_VENV)/ultralytics-settings \
+	  $(NEURAL_VENV)/bin/python -m pytest -q tests/test_neural_*.py tests/test_retrieval.py
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check src tests benchmarks

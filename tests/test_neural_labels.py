@@ -42,6 +42,28 @@ NONE_OF_THEM = {
 }
 LABELS = {**KNOWN_TO_RULES, **UNKNOWN_TO_RULES, **NONE_OF_THEM}
 
+# A second list, on which the embedding template and the exemplars were chosen too (the 50
+# above were seen while choosing: docs/backends.md says so).
+DEVELOPMENT = {
+    "sofa chair": "chair", "armchairs": "chair", "deckchair": "chair", "sofa bed": "chair",
+    "sitting stool": "chair", "divan": "chair", "bean bag": "chair", "lounger": "chair",
+    "rocking chair": "chair", "pew": "chair", "sectional couch": "chair", "window seat": "chair",
+    "work desk": "table", "picnic table": "table", "trestle table": "table", "bar table": "table",
+    "desk surface": "table", "tea table": "table", "conference desk": "table", "coffeetable": "table",
+    "doorframe": "door", "front door": "door", "double doors": "door", "exit": "door", "gateway": "door",
+    "lift": "door",
+    "filing cabinet": "storage", "shelving unit": "storage", "bookshelves": "storage",
+    "chest of drawers": "storage", "linen closet": "storage", "sideboard": "storage",
+    "storage cabinet": "storage", "cabinetry": "storage", "wall shelf": "storage",
+    "display screen": "monitor", "flat screen tv": "monitor", "computer screen": "monitor",
+    "lcd monitor": "monitor", "tv monitor": "monitor",
+    "toy box": "other", "projector": "other", "fern": "other", "vase": "other", "lampshade": "other",
+    "chandelier": "other", "blinds": "other", "poster": "other", "mirror": "other", "printer": "other",
+    "mouse": "other", "teddy bear": "other", "cat": "other", "woman": "other", "heater": "other",
+    "microwave": "other", "pillow": "other", "towel": "other", "backpack": "other", "sink": "other",
+    "bed": "other", "staircase": "other",
+}
+
 
 @pytest.fixture(scope="module")
 def minilm() -> LabelCanonicalizer:
@@ -63,6 +85,14 @@ def test_fifty_open_set_labels(minilm):
     assert len(by_model) >= 45, f"{len(by_model)}/50 right; wrong: {wrong}"
     # The model never spoils what the rules know (they answer first).
     assert set(KNOWN_TO_RULES) <= set(by_model)
+
+
+def test_development_labels(minilm):
+    assert len(DEVELOPMENT) == 62
+    by_rules = _right(LabelCanonicalizer(), DEVELOPMENT)
+    by_model = _right(minilm, DEVELOPMENT)
+    wrong = {raw: minilm(raw) for raw in DEVELOPMENT if raw not in by_model}
+    assert len(by_model) >= 57 and len(by_model) > len(by_rules), f"{len(by_model)}/62; wrong: {wrong}"
 
 
 def test_embedding_only_after_the_rules(minilm):
