@@ -62,8 +62,9 @@ class SegmenterConfig:
 
     backend: str = "geometric"
     """Backend (see `assetmap info`): geometric (the fused volume, no weights),
-    geometric-2d (each frame's depth), oracle (synthetic ground truth, an ablation), or
-    auto (the best one installed)."""
+    geometric-2d (each frame's depth), oracle (synthetic ground truth, an ablation), yoloe
+    (YOLOE two-pass + BoT-SORT: the [neural] extra and weights, docs/backends.md), or auto
+    (the best one installed)."""
     geometric: VolumeSegmenterConfig = field(default_factory=VolumeSegmenterConfig)
     """The fused-volume segmenter."""
     geometric_2d: GeometricSegmenterConfig = field(default_factory=GeometricSegmenterConfig)
@@ -79,7 +80,8 @@ class RetrievalConfig:
     """Retrieval of candidate assets for a slot."""
 
     embedder: str = "geometric"
-    """Embedder backend (see `assetmap info`): geometric (no weights), or auto."""
+    """Embedder backend (see `assetmap info`): geometric (no weights), clip or fused (the
+    [neural] extra and a weights file, docs/backends.md), or auto."""
     label_filter: bool = True
     """Restrict candidates to the slot's canonical label when the segmenter gives one."""
     geometric: GeometricEmbedderConfig = field(default_factory=GeometricEmbedderConfig)
