@@ -60,18 +60,13 @@ class Mapper:
         self.config, self.library = config, library
         self.fusion = FusionStage(config.volume, config.floor_grid)
         self.volume = context.volume = self.fusion.volume
-        if retriever is None:
-            from assetmap.retrieval.index import Retriever
-
-            embedder = backends.build("embedder", config.retrieval.embedder, config, context)
-            retriever = Retriever.for_library(library, embedder, config=config.retrieval.index)
         hulls = HullCache(library)
         self.gate = FrameGate(config.frames)
         self.perception = build_perception(config, context)
-        self.fitting = FittingStage(config, library, RetrievalStage(retriever, config.explain,
-                                                                    config.retrieval.label_filter), hulls)
-        self.reconciliation = ReconcileStage(config.reconcile, hulls,
-                                             EvidenceCheck(config.evidence, self.volume, self.fitting.models))
+        self.fitting = FittingStage(config, library, RetrievalStage.build(config, library, context, retriever), hulls)
+        evidence = EvidenceCheck(config.evidence, self.volume, self.fitting.models)
+        self.fitting.evidence = evidence
+        self.reconciliation = ReconcileStage(config.reconcile, hulls, evidence)
         self.settler = backends.build("physics", config.physics, config, context)
         self.frames_seen = 0
         self.reports: list[FrameReport] = []

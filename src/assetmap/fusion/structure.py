@@ -277,6 +277,8 @@ def _vertical_plane_ransac(points: np.ndarray, distance_m: float, rng: np.random
     xy = points[:, :2]
     n = len(xy)
     i, j = rng.integers(0, n, size=(2, iterations))
+    # Hypotheses are scored on a fixed subsample (the counts only rank them).
+    score_xy = xy if n <= 4000 else xy[rng.choice(n, 4000, replace=False)]
     d = xy[j] - xy[i]
     length = np.linalg.norm(d, axis=1)
     ok = length > 0.3
@@ -284,9 +286,9 @@ def _vertical_plane_ransac(points: np.ndarray, distance_m: float, rng: np.random
         return None
     normals = np.stack([-d[ok, 1], d[ok, 0]], axis=1) / length[ok, None]
     offsets = np.einsum("ij,ij->i", normals, xy[i[ok]])
-    counts = (np.abs(xy @ normals.T - offsets) < distance_m).sum(0)
+    counts = (np.abs(score_xy @ normals.T - offsets) < distance_m).sum(0)
     best = int(np.argmax(counts))
-    if counts[best] < 40:
+    if counts[best] * n / len(score_xy) < 40:
         return None
     return np.array([normals[best, 0], normals[best, 1], 0.0]), float(offsets[best])
 

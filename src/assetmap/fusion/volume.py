@@ -319,6 +319,12 @@ class WorldVolume:
             through += valid & (d > z + self.config.free_margin_m + 0.03 * z)
         return FreeSpace(through, in_view)
 
+    def seen_empty(self, points_world: np.ndarray, max_keyframes: int = 48) -> np.ndarray:
+        """(N,) bool: world points the sensor saw through in most of the keyframes (the
+        ``max_keyframes`` nearest) that had them in view: observed empty space."""
+        seen = self.free_space(points_world, near=np.mean(points_world, axis=0), max_keyframes=max_keyframes)
+        return (seen.seen_through > 0) & (2 * seen.seen_through >= seen.in_view)
+
     def keyframes_seeing(self, points_world: np.ndarray, min_fraction: float = 0.25,
                          tolerance_m: float = 0.1) -> list[Keyframe]:
         """The keyframes that saw at least ``min_fraction`` of (N, 3) world points (in view

@@ -128,10 +128,12 @@ def segment_surface(surface: SurfaceVoxels, occupied_world: np.ndarray, structur
     if behind.any():
         labels[behind] = _components(nodes[behind]) + len(nodes)
     comp = labels[np.searchsorted(nodes, objects.keys)]
-    for lab in np.unique(comp):
-        part = objects.select(comp == lab)
-        if len(part) < config.min_voxels:
+    order = np.argsort(comp, kind="stable")
+    uniq, starts, counts = np.unique(comp[order], return_index=True, return_counts=True)
+    for lab, start, count in zip(uniq, starts, counts, strict=True):
+        if count < config.min_voxels:
             continue
+        part = objects.select(np.sort(order[start:start + count]))
         kind = _classify(part, structure, config)
         if kind is None:
             continue

@@ -48,6 +48,9 @@ class RegistrationConfig:
     """Last ICP iterations that use the exact k-d tree (earlier ones: the asset's lookup table)."""
     refine_top: int = 2
     """Starts refined with the full ICP after the coarse pass."""
+    prefilter_keep: int = 4
+    """Of a slot's retrieved candidates, only this many (the best after their coarse
+    stage) get the fine stage (0: all)."""
     inlier_m: float = 0.03
     """A slot point is explained by the asset when closer than this to its surface, metres."""
     min_fitness: float = 0.10

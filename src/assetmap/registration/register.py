@@ -33,7 +33,7 @@ yaw; z is the floor height, optionally solved too) and an optional uniform scale
 from __future__ import annotations
 
 import logging
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -47,8 +47,8 @@ from assetmap.types import Registration
 
 log = logging.getLogger(__name__)
 
-__all__ = ["MIN_SLOT_POINTS", "SlotCloud", "is_accepted", "prepare_slot", "refine_scale", "register",
-           "registration_score"]
+__all__ = ["MIN_SLOT_POINTS", "CoarseFit", "SlotCloud", "is_accepted", "prepare_slot", "refine_scale", "register",
+           "register_coarse", "register_finish", "registration_score"]
 
 MIN_SLOT_POINTS = 20
 """Fewest slot points (after downsampling) that registration accepts."""
@@ -158,17 +158,45 @@ def register(slot_points_world: np.ndarray | SlotCloud, asset, config: Registrat
     slot = slot_points_world if isinstance(slot_points_world, SlotCloud) else \
         prepare_slot(slot_points_world, config, views, rng)
     model = _as_model(asset, config, rng, asset_id)
-    aid = asset_id or model.asset_id
+    return register_finish(slot, model, register_coarse(slot, model, config), config, asset_id or model.asset_id)
 
+
+@dataclass(frozen=True)
+class CoarseFit:
+    """A registration after its coarse stage (cheap), before the fine ICP.
+
+    Attributes:
+        score: the best start's quick score (fit on a subsample, facing coverage): what
+            candidates are pre-ranked by.
+        states: (scale, yaw, translation) of the starts that go on to the fine stage.
+    """
+
+    score: float
+    states: tuple[tuple[float, float, np.ndarray], ...]
+
+
+def register_coarse(slot: SlotCloud, model: AssetModel, config: RegistrationConfig) -> CoarseFit:
+    """The coarse stage of :func:`register` (all starts, successive halving), at every scale."""
+    best, states = 0.0, []
+    for scale in [1.0] + [float(x) for x in config.scales if x != 1.0]:
+        for score, yaw, t in _coarse(slot, model, scale, config):
+            best = max(best, score)
+            states.append((scale, yaw, t))
+    return CoarseFit(best, tuple(states))
+
+
+def register_finish(slot: SlotCloud, model: AssetModel, coarse: CoarseFit, config: RegistrationConfig,
+                    aid: str) -> Registration:
+    """The fine stage of :func:`register`: per scale, the first third of the fine ICP from
+    each coarse state, then the best of them finishes and is scored exactly."""
     n_fine = max(config.icp_iterations - config.coarse_iterations, 1)
     n_wide = min(5, n_fine // 3)  # a few at twice the ICP distance first: the coarse pass ends wider
     fine_iters = [2 * config.icp_distance_m] * n_wide + [config.icp_distance_m] * (n_fine - n_wide)
+    head, tail = fine_iters[: len(fine_iters) // 3], fine_iters[len(fine_iters) // 3:]
     best: tuple[float, Registration] | None = None
-    for scale in [1.0] + [float(x) for x in config.scales if x != 1.0]:
-        # The refined starts run the first third of the fine ICP; only the best finishes.
-        head, tail = fine_iters[: len(fine_iters) // 3], fine_iters[len(fine_iters) // 3:]
+    for scale in dict.fromkeys(st[0] for st in coarse.states):
         states = []
-        for yaw0, t0 in _coarse(slot, model, scale, config):
+        for _, yaw0, t0 in (st for st in coarse.states if st[0] == scale):
             yaw0, t0 = _icp(slot.points, model, yaw0, t0, scale, head, config.fit_z, slot, config)
             states.append((_quick_score(slot, model, yaw0, t0, scale, config, slot.points), yaw0, t0))
         _, yaw0, t0 = max(states, key=lambda x: x[0])
@@ -180,14 +208,16 @@ def register(slot_points_world: np.ndarray | SlotCloud, asset, config: Registrat
 
 
 def refine_scale(slot: SlotCloud, asset, reg: Registration, config: RegistrationConfig | None = None,
-                 rng: np.random.Generator | None = None) -> Registration:
+                 rng: np.random.Generator | None = None,
+                 free: Callable[[np.ndarray], np.ndarray] | None = None) -> Registration:
     """``reg`` with a per-axis scale fitted to the slot (:func:`_fit_scale`), or ``reg``
     itself when that does not score better. Applied to the chosen candidate only: the
     choice among assets is made at their own size, so a stretched asset of the wrong kind
-    cannot win by covering what a better-shaped one explains."""
+    cannot win by covering what a better-shaped one explains. ``free``: (N, 3) world
+    points -> (N,) bool, seen empty (the world volume): the asset shrinks out of it."""
     config = config or RegistrationConfig()
     model = _as_model(asset, config, rng if rng is not None else np.random.default_rng(0), reg.asset_id)
-    scaled_score, scaled = _fit_scale(slot, model, reg, config, reg.asset_id)
+    scaled_score, scaled = _fit_scale(slot, model, reg, config, reg.asset_id, free)
     return scaled if scaled_score > registration_score(reg, config) else reg
 
 
@@ -195,8 +225,8 @@ def refine_scale(slot: SlotCloud, asset, reg: Registration, config: Registration
 
 
 def _coarse(slot: SlotCloud, model: AssetModel, scale: float,
-            config: RegistrationConfig) -> list[tuple[float, np.ndarray]]:
-    """The ``refine_top`` best (yaw, translation) after the coarse pass over all starts.
+            config: RegistrationConfig) -> list[tuple[float, float, np.ndarray]]:
+    """The ``refine_top`` best (quick score, yaw, translation) after the coarse pass over all starts.
 
     Successive halving: every start runs the first third of the coarse schedule, the
     better half the next third, and so on, so bad starts cost little. Large assets start
@@ -216,7 +246,7 @@ def _coarse(slot: SlotCloud, model: AssetModel, scale: float,
         ranked.sort(key=lambda c: -c[0])
         keep = config.refine_top if i == len(chunks) - 1 else max(config.refine_top, (len(ranked) + 1) // 2)
         states = [(y, t) for _, y, t in ranked[:keep]]
-    return states
+    return ranked[: config.refine_top]
 
 
 def _as_model(asset, config: RegistrationConfig, rng: np.random.Generator, asset_id: str | None) -> AssetModel:
@@ -432,15 +462,17 @@ def _smin(scale) -> float:
 
 
 def _fit_scale(slot: SlotCloud, model: AssetModel, reg: Registration, config: RegistrationConfig,
-               aid: str) -> tuple[float, Registration]:
+               aid: str, free: Callable[[np.ndarray], np.ndarray] | None = None) -> tuple[float, Registration]:
     """Per-axis scale of a placed asset, fitted to the observation (objects that are not
     exact copies of an asset: another length of sofa, a taller shelf).
 
     Alternates a least-squares scale update, in the asset frame, on the same pairs as ICP
     (slot points to their nearest asset sample: the asset grows to reach what was seen;
-    visible asset samples to their nearest slot point: it shrinks where nothing was seen),
-    about the pairs' centroid horizontally and about the floor vertically, pulled toward
-    1 by ``scale_prior``; with short pose ICP runs between. Returns the rescored result.
+    visible asset samples to their nearest slot point: it shrinks where nothing was seen;
+    with ``free``, visible samples the sensor saw through, to their nearest slot point
+    however far: it shrinks out of observed free space), about the pairs' centroid
+    horizontally and about the floor vertically, pulled toward 1 by ``scale_prior``; with
+    short pose ICP runs between. Returns the rescored result.
     """
     lo, hi = config.scale_range
     yaw = float(np.arctan2(reg.T_world_asset[1, 0], reg.T_world_asset[0, 0]))
@@ -474,6 +506,13 @@ def _fit_scale(slot: SlotCloud, model: AssetModel, reg: Registration, config: Re
             okr = np.isfinite(dr)
             Q.append((slot.dense[ir[okr]] - t) @ R)
             M.append(vp[okr])
+            if free is not None and (~okr).any():
+                wp = (vp[~okr] * scale) @ R.T + t
+                through = free(wp)
+                if through.any():
+                    _, nearest = slot.tree.query(wp[through])
+                    Q.append((slot.dense[nearest] - t) @ R)
+                    M.append(vp[~okr][through])
         Q, M = np.concatenate(Q), np.concatenate(M)
         if len(Q) < 20:
             break

@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 from scipy.sparse import coo_matrix
@@ -18,14 +19,15 @@ from assetmap.registration.register import (
     is_accepted,
     prepare_slot,
     refine_scale,
-    register,
+    register_coarse,
+    register_finish,
     registration_score,
 )
 from assetmap.types import AssetMatch, Registration, Slot
 
 log = logging.getLogger(__name__)
 
-__all__ = ["CandidateSource", "ExplainConfig", "explain", "explained_mask", "rank_candidates"]
+__all__ = ["CandidateSource", "Evidence", "ExplainConfig", "explain", "explained_mask", "rank_candidates"]
 
 
 @dataclass
@@ -48,7 +50,8 @@ class ExplainConfig:
 
 def rank_candidates(slot: Slot, matches: list[AssetMatch], library, config: RegistrationConfig | None = None,
                     rng: np.random.Generator | None = None, cache: ModelCache | None = None,
-                    points_world: np.ndarray | None = None) -> list[Registration]:
+                    points_world: np.ndarray | None = None,
+                    evidence: Evidence | None = None) -> list[Registration]:
     """Register each retrieved candidate to the slot and sort them by how well they explain it.
 
     Args:
@@ -59,6 +62,8 @@ def rank_candidates(slot: Slot, matches: list[AssetMatch], library, config: Regi
         rng: random generator; deterministic given a seed.
         cache: sampled asset models to reuse across calls (default: a new one for this call).
         points_world: register these points instead of ``slot.points_world`` (a remainder).
+        evidence: what the world volume says against a placement (:class:`Evidence`): its
+            ``penalty`` weighs each score, its ``free`` space shrinks the chosen one.
 
     Returns:
         Accepted registrations (fitness >= ``min_fitness``), best
@@ -70,17 +75,23 @@ def rank_candidates(slot: Slot, matches: list[AssetMatch], library, config: Regi
     cache = cache or ModelCache(library, config)
     pts = slot.points_world if points_world is None else points_world
     cloud = prepare_slot(pts, config, slot.views, rng, name=f"slot {slot.slot_id}")
+    # Every candidate's coarse stage, then the fine stage for the best few only.
+    coarse = [(register_coarse(cloud, cache.get(m.asset_id), config), m) for m in matches]
+    if config.prefilter_keep > 0:
+        coarse = sorted(coarse, key=lambda c: (-c[0].score, c[1].rank))[: config.prefilter_keep]
     scored = []
-    for m in matches:
-        reg = register(cloud, cache.get(m.asset_id), config, rng, asset_id=m.asset_id)
+    for fit, m in coarse:
+        reg = register_finish(cloud, cache.get(m.asset_id), fit, config, m.asset_id)
         if is_accepted(reg, config):
-            scored.append((registration_score(reg, config), m.rank, reg))
+            score = registration_score(reg, config) * (evidence.penalty(reg) if evidence is not None else 1.0)
+            scored.append((score, m.rank, reg))
         else:
             log.debug("slot %s: %s rejected (fitness %.2f)", slot.slot_id, m.asset_id, reg.fitness)
     scored.sort(key=lambda s: (-s[0], s[1]))
     ranked = [r for _, _, r in scored]
     if ranked and config.fit_scale:
-        ranked[0] = refine_scale(cloud, cache.get(ranked[0].asset_id), ranked[0], config, rng)
+        ranked[0] = refine_scale(cloud, cache.get(ranked[0].asset_id), ranked[0], config, rng,
+                                 evidence.free if evidence is not None else None)
     return ranked
 
 
@@ -110,9 +121,21 @@ CandidateSource = Callable[[np.ndarray], list[AssetMatch]]
 """Indices into a slot's points (those still to explain) -> candidate assets for them."""
 
 
+class Evidence(Protocol):
+    """What the observed free space says against placements."""
+
+    def penalty(self, reg: Registration) -> float:
+        """Factor in [0, 1] on the registration's score (1: nothing against it)."""
+        ...
+
+    def free(self, points_world: np.ndarray) -> np.ndarray:
+        """(N,) bool: which (N, 3) world points the sensor saw through."""
+        ...
+
+
 def explain(slot: Slot, cache: ModelCache, candidates_for: CandidateSource,
             config: RegistrationConfig | None = None, explain_config: ExplainConfig | None = None,
-            rng: np.random.Generator | None = None) -> list[Registration]:
+            rng: np.random.Generator | None = None, evidence: Evidence | None = None) -> list[Registration]:
     """Explain a slot with one or several assets.
 
     Ask ``candidates_for`` (retrieval) for candidates of the points still to explain,
@@ -120,7 +143,7 @@ def explain(slot: Slot, cache: ModelCache, candidates_for: CandidateSource,
     unexplained remainder is large (fraction and size of its largest connected cluster),
     ask again for that cluster and fit again. Returns the accepted registrations in the
     order they were fitted (may be empty). Reconciliation chooses between one large
-    asset and several small ones.
+    asset and several small ones. ``evidence`` weighs the ranking (:func:`rank_candidates`).
     """
     config = config or RegistrationConfig()
     ec = explain_config or ExplainConfig()
@@ -135,7 +158,8 @@ def explain(slot: Slot, cache: ModelCache, candidates_for: CandidateSource,
         matches = candidates_for(remaining)
         if not matches:
             break
-        ranked = rank_candidates(slot, matches, cache.library, config, rng, cache, points_world=sub_pts)
+        ranked = rank_candidates(slot, matches, cache.library, config, rng, cache, points_world=sub_pts,
+                                 evidence=evidence)
         if not ranked:
             break
         best = ranked[0]

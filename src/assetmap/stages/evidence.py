@@ -18,9 +18,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 from assetmap.fusion.volume import WorldVolume
 from assetmap.reconcile.clusters import Candidate, Drop, DropKind
 from assetmap.registration.model import ModelCache
+from assetmap.types import Registration
 
 
 @dataclass
@@ -68,14 +71,37 @@ class EvidenceCheck:
         return result
 
     def _free_space(self, c: Candidate) -> Drop | None:
-        cfg = self.config
-        model = self.models.get(c.asset.asset_id)
-        local = model.sub_points[:: max(1, len(model.sub_points) // cfg.samples)]
-        T = c.registration.T_world_asset
-        world = (local * c.registration.scale) @ T[:3, :3].T + T[:3, 3]
-        seen = self.volume.free_space(world, near=c.box.center, max_keyframes=cfg.max_keyframes)
-        if seen.in_view.sum() < cfg.min_in_view:
-            return None
-        if seen.fraction() > cfg.max_seen_through:
+        seen = self.seen_through(c.registration)
+        if seen is not None and seen > self.config.max_seen_through:
             return Drop(DropKind.SEEN_THROUGH)
         return None
+
+    def seen_through(self, reg: Registration) -> float | None:
+        """Share of the in-view observations of a placed asset's surface that saw through
+        it, or None with too few observations to judge."""
+        cfg = self.config
+        model = self.models.get(reg.asset_id)
+        local = model.sub_points[:: max(1, len(model.sub_points) // cfg.samples)]
+        T = reg.T_world_asset
+        world = (local * reg.scale) @ T[:3, :3].T + T[:3, 3]
+        seen = self.volume.free_space(world, near=world.mean(axis=0), max_keyframes=cfg.max_keyframes)
+        if seen.in_view.sum() < cfg.min_in_view:
+            return None
+        return seen.fraction()
+
+    def free(self, points_world: np.ndarray) -> np.ndarray:
+        """(N,) bool: world points the sensor saw through in most keyframes that had them
+        in view."""
+        return self.volume.seen_empty(points_world, self.config.max_keyframes)
+
+    def penalty(self, reg: Registration) -> float:
+        """Factor in [0, 1] on a registration's score for ranking: 1 when nothing was seen
+        through it, falling to 0 at twice the rejection threshold, so that among a slot's
+        candidates the one free space contradicts least wins (an airy chair over a solid
+        cabinet of the same size)."""
+        if not self.config.enabled:
+            return 1.0
+        seen = self.seen_through(reg)
+        if seen is None:
+            return 1.0
+        return float(np.clip(1.0 - seen / (2 * self.config.max_seen_through), 0.0, 1.0))

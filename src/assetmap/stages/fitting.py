@@ -21,7 +21,7 @@ from assetmap.geometry.boxes import OrientedBox
 from assetmap.reconcile.clusters import Candidate
 from assetmap.reconcile.hulls import HullCache
 from assetmap.registration.model import ModelCache
-from assetmap.registration.rerank import explain
+from assetmap.registration.rerank import Evidence, explain
 from assetmap.stages.contracts import FitUpdate
 from assetmap.stages.retrieval import NOT_IN_LIBRARY, RetrievalStage
 from assetmap.tracking.slots import SlotState
@@ -49,8 +49,10 @@ class FittingStage:
         hulls: the library's hull cache (candidate boxes).
     """
 
-    def __init__(self, config, library, retrieval: RetrievalStage, hulls: HullCache):
+    def __init__(self, config, library, retrieval: RetrievalStage, hulls: HullCache,
+                 evidence: Evidence | None = None):
         self.config = config
+        self.evidence = evidence  # what free space says against a placement (ranking, scale)
         self.library = library
         self.retrieval = retrieval
         self.hulls = hulls
@@ -100,12 +102,16 @@ class FittingStage:
             # draws from), so a resumed run refits a slot exactly as the uninterrupted one.
             o3d.utility.random.seed(sid)
             source, scores = self.retrieval.candidates_for(slot, category, floor_z, exclusive)
+            slab = category in exclusive  # a door found in a wall: its own proportions, facing the room
+            reg_config = dataclasses.replace(self.registration, fit_scale=False) if slab else self.registration
             try:
-                regs = explain(slot, self.models, source, self.registration, self.config.explain,
-                               np.random.default_rng(sid))
+                regs = explain(slot, self.models, source, reg_config, self.config.explain,
+                               np.random.default_rng(sid), self.evidence)
             except ValueError as e:
                 log.debug("slot %d not fitted: %s", sid, e)
                 regs = []
+            if slab:
+                regs = [_facing_views(r, slot.views) for r in regs]
             self.fits[sid] = SlotFit(s.version, s.n_points, [
                 self._candidate(sid, part, reg, scores.get(reg.asset_id, 0.0)) for part, reg in enumerate(regs)])
         for sid in [k for k in self.fits if k not in slots]:
@@ -153,6 +159,20 @@ def _candidate_to_dict(c: Candidate) -> dict[str, Any]:
     return {"cand_id": c.cand_id, "part": c.part, "retrieval_score": c.retrieval_score, "asset_id": r.asset_id,
             "T_world_asset": r.T_world_asset.tolist(), "scale": r.scale.tolist(), "fitness": r.fitness,
             "rmse": r.rmse, "coverage": r.coverage}
+
+
+def _facing_views(reg: Registration, views: list[np.ndarray]) -> Registration:
+    """A slab-like asset (a door leaf: the same from both sides) turned so its front (+x)
+    faces the cameras that saw it, the side a room-facing convention expects."""
+    if not views:
+        return reg
+    T = reg.T_world_asset
+    toward = np.mean([v[:3, 3] for v in views], axis=0) - T[:3, 3]
+    if float(T[:2, 0] @ toward[:2]) >= 0:
+        return reg
+    flipped = T.copy()
+    flipped[:3, :2] = -flipped[:3, :2]  # yaw + pi about the asset origin (the footprint centre)
+    return dataclasses.replace(reg, T_world_asset=flipped)
 
 
 def placed_box(extents: np.ndarray, T_world_asset: np.ndarray, scale: np.ndarray,

@@ -39,8 +39,7 @@ class FusionStage:
     def free_space(self, points_world: np.ndarray) -> np.ndarray:
         """(N,) bool: world points the sensor saw through in most of the keyframes that
         had them in view (observed empty)."""
-        seen = self.volume.free_space(points_world, near=np.mean(points_world, axis=0), max_keyframes=48)
-        return (seen.seen_through > 0) & (2 * seen.seen_through >= seen.in_view)
+        return self.volume.seen_empty(points_world)
 
     def room(self):
         """The observed floor as one shapely geometry (world xy), or None before any."""

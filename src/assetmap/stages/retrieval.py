@@ -37,6 +37,18 @@ class RetrievalStage:
     label_filter: bool = True
     elapsed_s: float = 0.0
 
+    @classmethod
+    def build(cls, config, library, context, retriever=None) -> RetrievalStage:
+        """The stage over ``retriever``, or over the library's index with the configured
+        embedder (loaded from its cache, built when missing or stale)."""
+        if retriever is None:
+            from assetmap import backends
+            from assetmap.retrieval.index import Retriever
+
+            embedder = backends.build("embedder", config.retrieval.embedder, config, context)
+            retriever = Retriever.for_library(library, embedder, config=config.retrieval.index)
+        return cls(retriever, config.explain, config.retrieval.label_filter)
+
     def __post_init__(self) -> None:
         from assetmap.evaluation.labels import LabelCanonicalizer
 
