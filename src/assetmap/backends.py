@@ -18,13 +18,14 @@ Stages and the protocol their backends implement:
   :class:`assetmap.stages.perception.Perception` (kind ``volume``)
 - ``embedder``: :class:`assetmap.retrieval.embedder.Embedder`
 - ``physics``: :class:`assetmap.stages.settle.Settler`
+- ``generator``: :class:`assetmap.growth.protocol.AssetGenerator` (assets made from observation)
 """
 
 from __future__ import annotations
 
 import importlib
 import importlib.util
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -45,7 +46,7 @@ __all__ = [
     "spec",
 ]
 
-STAGES = ("segmenter", "embedder", "physics")
+STAGES = ("segmenter", "embedder", "physics", "generator")
 
 
 @dataclass(frozen=True)
@@ -91,11 +92,16 @@ class BuildContext:
         library: the asset library of the run.
         sequence_dir: the sequence folder being mapped (the oracle reads its ground truth).
         volume: the run's world volume (``assetmap.fusion.volume.WorldVolume``).
+        frame_reader: reads a frame of the run by its index (generators that read images);
+            None: they get the fused colours.
+        run: what the run is (sequence, output folder), recorded with the assets it grows.
     """
 
     library: Any = None
     sequence_dir: Path | None = None
     volume: Any = None
+    frame_reader: Any = None
+    run: dict[str, Any] = field(default_factory=dict)
 
 
 class BackendUnavailable(ValueError):
@@ -123,6 +129,10 @@ REGISTRY: tuple[BackendSpec, ...] = (
                 "PyBullet (DIRECT, CPU) settling on convex-decomposed colliders", auto=1),
     BackendSpec("physics", "none", "assetmap.stages.settle:NoSettler",
                 "no settling: the reconciled poses are the map's", auto=0),
+    BackendSpec("generator", "observed", "assetmap.growth.observed:ObservedMesher",
+                "a mesh carved from the slot's fused points and the views' free space (no weights)", auto=0),
+    BackendSpec("generator", "sam3d", "assetmap.growth.sam3d:Sam3dGenerator",
+                "SAM 3D Objects from an image crop and mask (the seed's; its package, weights and a GPU)", auto=1),
 )
 
 

@@ -29,6 +29,7 @@ from assetmap.retrieval.embedder import GeometricEmbedderConfig
 from assetmap.retrieval.fused import FusedEmbedderConfig
 from assetmap.retrieval.index import IndexConfig
 from assetmap.stages.evidence import EvidenceConfig
+from assetmap.stages.growth import GrowthConfig
 from assetmap.tracking.slots import TrackerConfig
 
 
@@ -123,6 +124,9 @@ class MapperConfig:
     """The observed support and free space a placed asset needs."""
     reconcile: ReconcileConfig = field(default_factory=ReconcileConfig)
     """Clustering and selection of placed assets."""
+    growth: GrowthConfig = field(default_factory=GrowthConfig)
+    """Assets made from observation for well-observed slots with no good match (off by
+    default; `assetmap run --grow`)."""
     settle: SettleConfig | None = field(default_factory=SettleConfig)
     """Physics settling at the end (its backend: pybullet); None: no settling (physics 'none')."""
     slot_min_frames: int = 2

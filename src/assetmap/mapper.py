@@ -5,7 +5,7 @@
     add(frame):  gate -> fusion (world volume) -> perception (slots)
                  every fit_every_n_frames:    fitting (retrieve, register, explain)
                  every reconcile.every_n_frames: reconciliation
-    finish():    perception (flush) -> fitting (what changed) -> reconciliation
+    finish():    perception (flush) -> fitting (what changed) -> [growth] -> reconciliation
                  -> assembly -> settling
 
 A batch run is a loop over ``add``; ``checkpoint`` / ``restore`` carry every stage's
@@ -28,6 +28,7 @@ from assetmap.stages.evidence import EvidenceCheck
 from assetmap.stages.fitting import FittingStage
 from assetmap.stages.fusion import FusionStage
 from assetmap.stages.gate import FrameGate
+from assetmap.stages.growth import GrowthStage
 from assetmap.stages.perception import build_perception, scene_points
 from assetmap.stages.reconcile import ReconcileStage
 from assetmap.stages.retrieval import RetrievalStage
@@ -71,6 +72,7 @@ class Mapper:
         self.frames_seen = 0
         self.reports: list[FrameReport] = []
         self.finish_timings: dict[str, float] = {}
+        self.context, self.growth = context, None  # growth: finish()'s GrowthResult when enabled
 
     @property
     def slots(self):
@@ -132,6 +134,7 @@ class Mapper:
         t = time.perf_counter()
         self.perception.flush()
         self._fit(timings, force=True)
+        self.growth = GrowthStage.after_fit(self, timings) if self.config.growth.enabled else None
         t1 = time.perf_counter()
         self._reconcile()
         t2 = time.perf_counter()
@@ -144,7 +147,7 @@ class Mapper:
             free_space=self.fusion.free_space, room=self.fusion.room(),
             cache_dir=Path(self.library.root) / ".collision" if getattr(self.library, "root", None) else None)
         outcome = self.settler.settle(placed, request)
-        self.finish_timings = {"fit": t1 - t, "reconciliation": t2 - t1,
+        self.finish_timings = {"fit": t1 - t - timings.get("growth", 0.0), "reconciliation": t2 - t1,
                                "settling": time.perf_counter() - t2} | timings | outcome.timings
         outcome.scene.metadata["settling"] = outcome.report
         return outcome.scene
@@ -161,6 +164,7 @@ class Mapper:
             "candidates": len(self.fitting.candidates()),
             "floor_z": self.perception.floor_z,
             "walls": self.perception.walls(),
+            **({"growth": self.growth.to_dict()} if self.growth is not None else {}),
             "backends": {"segmenter": self.perception.name, "embedder": self.fitting.retrieval.embedder_name,
                          "physics": self.settler.name},
         }

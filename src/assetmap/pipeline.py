@@ -139,6 +139,7 @@ def run_sequence(
         "objects": len(scene.objects),
         "objects_by_category": _count_by(scene),
         "settling": scene.metadata.get("settling", {}),
+        **({"growth": scene.metadata["growth"]} if "growth" in scene.metadata else {}),
     })
     ckpt_path.unlink(missing_ok=True)
     return RunResult(scene, out_dir, outputs, timings)

@@ -21,7 +21,7 @@ import logging
 import re
 import shutil
 from collections import OrderedDict
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Collection, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -35,8 +35,12 @@ log = logging.getLogger(__name__)
 
 CATALOG_NAME = "catalog.json"
 CATALOG_SCHEMA = "assetmap.catalog/1"
-#: Categories an asset may have (``clutter`` only for synthetic scene filler).
-CATEGORIES = ("chair", "table", "door", "storage", "monitor", "other", "clutter")
+#: Categories an asset may have (``clutter`` only for synthetic scene filler; ``unknown``
+#: for an asset made from an observation the segmenter gave no label).
+CATEGORIES = ("chair", "table", "door", "storage", "monitor", "other", "clutter", "unknown")
+#: Where an asset came from (the catalog's ``source``): generated here, imported from a
+#: mesh file, or made from a run's observations (:mod:`assetmap.growth`).
+SOURCES = ("procedural", "import", "observed")
 #: Meshes larger than this along any axis are refused (usually a centimetre/millimetre model).
 MAX_EXTENT_M = 20.0
 #: An imported asset's largest side must be at least this, metres (smaller: a scale mistake).
@@ -393,8 +397,7 @@ class AssetLibrary:
     def add_mesh(self, asset_id: str, mesh: trimesh.Trimesh, category: str, label: str,
                  params: dict[str, Any], source: str, save: bool = True) -> Asset:
         """Write a library-frame mesh as GLB + USD and add (or replace) its catalog entry."""
-        if category not in CATEGORIES:
-            raise ValueError(f"asset {asset_id!r}: unknown category {category!r}; use one of {', '.join(CATEGORIES)}")
+        self._check_category(asset_id, category)
         glass = glass_mask_from_params(params, len(mesh.faces))
         mesh = _split_shared_vertices(mesh)  # face order kept, so glass ranges stay valid
         glb = glb_bytes(mesh)
@@ -402,17 +405,89 @@ class AssetLibrary:
         rel_usd = f"usd/{asset_id}.usda"
         atomic_write_bytes(self.root / rel_mesh, glb)
         atomic_write_text(self.root / rel_usd, usd_text(mesh, asset_id, category, label, glass))
-        ext = np.asarray(mesh.extents, dtype=np.float64)
-        entry = {
-            "id": asset_id, "category": category, "label": label, "source": source,
-            "mesh": rel_mesh, "usd": rel_usd,
-            "extents": [round(float(v), 5) for v in ext],
-            "n_vertices": int(len(mesh.vertices)), "n_faces": int(len(mesh.faces)),
-            "symmetry": str(params.get("symmetry", "none")),
-            "glass_faces": [list(map(int, r)) for r in params.get("glass_faces", [])],
-            "sha256": _sha256(glb),
-            "params": _jsonable(params),
-        }
+        entry = _entry(asset_id, mesh, glb, category, label, params, source, rel_mesh, rel_usd)
+        return self._put(entry, save)
+
+    def add_asset_folder(self, asset_id: str, mesh: trimesh.Trimesh, category: str, label: str,
+                         params: dict[str, Any], source: str, folder: str,
+                         files: dict[str, bytes] | None = None, extra: dict[str, Any] | None = None) -> Asset:
+        """Add an asset as one folder ``root/<folder>/<asset_id>/`` (``<id>.glb``, ``<id>.usda``
+        and ``files``, named relative to it), atomically.
+
+        Every file is written into a temporary folder beside the target, which is renamed
+        into place in one step; then ``catalog.json`` is saved (atomically), and only that
+        makes the asset part of the library. A write killed at any point leaves the library
+        as it was, at most with a folder no catalog entry names (:meth:`remove_orphans`
+        clears those). ``extra``: more fields of the catalog entry (e.g. where the asset
+        came from); file paths under ``files`` are recorded in ``entry["files"]``.
+
+        Raises:
+            ValueError: an unknown category, an id already in the library or on disk.
+        """
+        import os
+        import tempfile
+
+        self._check_category(asset_id, category)
+        if asset_id in self or (self.root / folder / asset_id).exists():
+            raise ValueError(f"{self.root}: asset {asset_id!r} already exists")
+        glass = glass_mask_from_params(params, len(mesh.faces))
+        mesh = _split_shared_vertices(mesh)
+        glb = glb_bytes(mesh)
+        contents = {f"{asset_id}.glb": glb,
+                    f"{asset_id}.usda": usd_text(mesh, asset_id, category, label, glass).encode("utf-8")}
+        for name, data in (files or {}).items():
+            if "/" in name or name.startswith(".") or name in contents:
+                raise ValueError(f"asset {asset_id!r}: bad file name {name!r}")
+            contents[name] = data
+        parent = self.root / folder
+        parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".tmp-{asset_id}-", dir=parent))
+        try:
+            for name, data in contents.items():
+                with open(tmp / name, "wb") as f:
+                    f.write(data)
+                    f.flush()
+                    os.fsync(f.fileno())
+            os.replace(tmp, parent / asset_id)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        base = f"{folder}/{asset_id}"
+        entry = _entry(asset_id, mesh, glb, category, label, params, source, f"{base}/{asset_id}.glb",
+                       f"{base}/{asset_id}.usda")
+        if files:
+            entry["files"] = {name: f"{base}/{name}" for name in files}
+        entry.update(_jsonable(extra or {}))
+        return self._put(entry, save=True)
+
+    def remove_orphans(self, folder: str) -> list[Path]:
+        """Delete what killed :meth:`add_asset_folder` calls left in ``root/<folder>``: temporary
+        folders, and asset folders no catalog entry uses. Returns the removed paths. Call it
+        when no other process adds assets to this library."""
+        parent = self.root / folder
+        if not parent.is_dir():
+            return []
+        used = {Path(e["mesh"]).parent.name for e in self._entries.values() if str(e.get("mesh", "")).startswith(
+            f"{folder}/")}
+        removed = []
+        for p in sorted(parent.iterdir()):
+            if p.is_dir() and not p.is_symlink() and (p.name.startswith(".tmp-") or p.name not in used):
+                shutil.rmtree(p, ignore_errors=True)
+                removed.append(p)
+        if removed:
+            log.info("%s: removed %d folders left by interrupted asset writes", parent, len(removed))
+        return removed
+
+    def free_id(self, base: str) -> str:
+        """``base``, or ``base_2``, ``base_3``... : the first id not in the library."""
+        return self._free_id(_safe_id(base))
+
+    def _check_category(self, asset_id: str, category: str) -> None:
+        if category not in CATEGORIES:
+            raise ValueError(f"asset {asset_id!r}: unknown category {category!r}; use one of {', '.join(CATEGORIES)}")
+
+    def _put(self, entry: dict[str, Any], save: bool) -> Asset:
+        asset_id = entry["id"]
         asset = self._asset_from_entry(entry)
         if asset_id in self._by_id:
             self.assets = [a for a in self.assets if a.asset_id != asset_id]
@@ -506,6 +581,22 @@ class AssetLibrary:
         return f"{base}_{i}"
 
 
+def _entry(asset_id: str, mesh: trimesh.Trimesh, glb: bytes, category: str, label: str, params: dict[str, Any],
+           source: str, rel_mesh: str, rel_usd: str) -> dict[str, Any]:
+    """The catalog entry of an asset written as ``glb`` (its hash) and a USD file."""
+    ext = np.asarray(mesh.extents, dtype=np.float64)
+    return {
+        "id": asset_id, "category": category, "label": label, "source": source,
+        "mesh": rel_mesh, "usd": rel_usd,
+        "extents": [round(float(v), 5) for v in ext],
+        "n_vertices": int(len(mesh.vertices)), "n_faces": int(len(mesh.faces)),
+        "symmetry": str(params.get("symmetry", "none")),
+        "glass_faces": [list(map(int, r)) for r in params.get("glass_faces", [])],
+        "sha256": _sha256(glb),
+        "params": _jsonable(params),
+    }
+
+
 def glass_mask_from_params(params: dict[str, Any], n_faces: int) -> np.ndarray:
     from assetmap.assets.procedural import glass_mask
 
@@ -534,20 +625,33 @@ def _jsonable(obj: Any) -> Any:
 # ----------------------------------------------------------------------------- building
 
 
-def build_library(out_dir: str | Path, seed: int = 0, progress: ProgressFn | None = None) -> AssetLibrary:
+def build_library(out_dir: str | Path, seed: int = 0, progress: ProgressFn | None = None,
+                  categories: Collection[str] | None = None) -> AssetLibrary:
     """Generate the standard procedural library (``library_specs(seed)``) into ``out_dir``.
 
     Writes ``meshes/*.glb``, ``usd/*.usda`` and ``catalog.json``; an existing catalog in
     ``out_dir`` is replaced. ``progress(done, total, asset_id)`` is called per asset.
+    ``categories``: only the assets of these categories (the same ids and parameters as in
+    the whole library); an unknown category, or one the library has no asset of, is a
+    ValueError.
     """
     from assetmap import __version__
-    from assetmap.assets.procedural import generate, library_specs
+    from assetmap.assets.procedural import FAMILIES, generate, library_specs
 
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     specs = library_specs(seed)
-    lib = AssetLibrary(out, meta={"generator": {"name": "assetmap.assets.procedural", "seed": int(seed),
-                                                "version": __version__}})
+    generator: dict[str, Any] = {"name": "assetmap.assets.procedural", "seed": int(seed), "version": __version__}
+    if categories is not None:
+        wanted = sorted(set(categories))
+        have = {FAMILIES[family].category for _, family, _ in specs}
+        bad = [c for c in wanted if c not in have]
+        if not wanted or bad:
+            raise ValueError(f"--categories: {', '.join(bad) or 'none given'}; the procedural library has "
+                             f"{', '.join(sorted(have))}")
+        specs = [s for s in specs if FAMILIES[s[1]].category in wanted]
+        generator["categories"] = wanted
+    out.mkdir(parents=True, exist_ok=True)
+    lib = AssetLibrary(out, meta={"generator": generator})
     for i, (asset_id, family, params) in enumerate(specs):
         a = generate(family, params)
         lib.add_mesh(asset_id, a.mesh, a.category, a.label, a.params, source="procedural", save=False)

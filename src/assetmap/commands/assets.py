@@ -20,14 +20,20 @@ class Build:
     """Seed of the asset parameters (same seed, same library and catalog hash)."""
     sheet: bool = False
     """Also draw the contact sheet OUT/sheet.png."""
+    categories: str | None = None
+    """Only these categories, comma-separated (e.g. chair,table,door): a subset library with
+    the same ids and shapes as the whole one."""
 
     def run(self) -> int:
         from assetmap.assets.library import build_library
         from assetmap.console import console, progress
 
+        wanted = None
+        if self.categories is not None:
+            wanted = [c.strip() for c in self.categories.split(",") if c.strip()]
         with progress() as bar:
             task = bar.add_task("building assets", total=None)
-            lib = build_library(self.out, seed=self.seed,
+            lib = build_library(self.out, seed=self.seed, categories=wanted,
                                 progress=lambda done, total, _id: bar.update(task, completed=done, total=total))
         counts = ", ".join(f"{k} {v}" for k, v in sorted(lib.categories().items()))
         console.print(f"[green]built[/] {len(lib)} assets in {self.out} ({counts}); catalog hash {lib.catalog_hash()[:12]}")
@@ -38,12 +44,15 @@ class Build:
 
 @dataclass
 class List:
-    """Print the assets of a library: id, category, label, extents."""
+    """Print the assets of a library: id, category, label, extents, faces and source
+    (procedural, import, observed: made from a run's observations by `assetmap run --grow`)."""
 
     library: tyro.conf.Positional[Path]
     """Library folder (holds catalog.json)."""
     category: str | None = None
-    """Only this category (chair, table, door, storage, monitor, other)."""
+    """Only this category (chair, table, door, storage, monitor, other, unknown)."""
+    source: str | None = None
+    """Only this source (procedural, import, observed)."""
 
     def run(self) -> int:
         from rich.table import Table
@@ -53,6 +62,8 @@ class List:
 
         lib = AssetLibrary.load(self.library)
         assets = lib.by_category(self.category) if self.category else list(lib)
+        if self.source is not None:
+            assets = [a for a in assets if lib.entry(a.asset_id).get("source") == self.source]
         table = Table(title=f"{self.library}: {len(assets)} assets")
         for col in ("id", "category", "label", "x (m)", "y (m)", "z (m)", "faces", "source"):
             table.add_column(col, justify="right" if "(m)" in col or col == "faces" else "left",
@@ -62,6 +73,11 @@ class List:
             table.add_row(a.asset_id, a.category, a.label, *(f"{v:.2f}" for v in a.extents),
                           str(entry.get("n_faces", "")), str(entry.get("source", "")))
         console.print(table)
+        sources: dict[str, int] = {}
+        for a in assets:
+            key = str(lib.entry(a.asset_id).get("source", "?"))
+            sources[key] = sources.get(key, 0) + 1
+        console.print("sources: " + ", ".join(f"{k} {v}" for k, v in sorted(sources.items())))
         if lib.skipped:
             console.print(f"[yellow]skipped {len(lib.skipped)} catalog entries[/] (first: {lib.skipped[0][0]}: "
                           f"{lib.skipped[0][1]})")

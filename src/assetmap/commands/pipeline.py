@@ -47,14 +47,53 @@ class Run:
     """Sequence folders only: map with the recorded poses (odometry) or with gt/poses.json."""
     allow_incomplete: bool = False
     """Map a sequence folder whose writer was interrupted (the frames it finished)."""
+    grow: bool = False
+    """Grow the library: a well-observed object no asset fits gets an asset made from its
+    observations, written into ASSETS in place (with its index entry) and placed in the map."""
+    grow_into: Path | None = None
+    """Like --grow, but copy ASSETS to this new folder first and grow the copy (ASSETS stays untouched)."""
+    generator: str | None = None
+    """Generator of the grown assets: observed (no weights), sam3d (SAM 3D Objects), or auto."""
 
     def run(self) -> int:
         cfg = resolve_config(self.preset, self.config, self.segmenter, self.embedder,
                              "none" if self.no_settle else self.physics)
-        result = run_with_progress(self.sequence, self.assets, self.out, cfg, self.format, self.stride,
+        assets = self.assets
+        if self.grow or self.grow_into is not None or self.generator is not None:
+            from assetmap import backends
+
+            cfg.growth.enabled = True
+            if self.generator is not None:
+                backends.resolve("generator", self.generator, cfg)  # a generator that cannot load fails here
+                cfg.growth.generator = self.generator
+        if self.grow_into is not None:
+            assets = copy_library(self.assets, self.grow_into, reuse=self.resume)
+        result = run_with_progress(self.sequence, assets, self.out, cfg, self.format, self.stride,
                                    self.max_frames, self.resume, self.poses, self.allow_incomplete)
         _print_run_summary(result)
         return 0
+
+
+def copy_library(src: Path, dst: Path, reuse: bool = False) -> Path:
+    """Copy the library at ``src`` (catalog, meshes, index and collider caches) to the new
+    folder ``dst``; with ``reuse``, an existing copy there (a resumed run) is kept."""
+    import shutil
+
+    from assetmap.assets.library import CATALOG_NAME
+    from assetmap.console import console
+
+    if not (src / CATALOG_NAME).is_file():
+        raise ValueError(f"{src}: asset catalog not found (build one with `assetmap assets build --out {src}`)")
+    if dst.exists():
+        if reuse and (dst / CATALOG_NAME).is_file():
+            console.print(f"growing the library copy {dst} (resumed run)")
+            return dst
+        raise ValueError(f"--grow-into {dst}: already exists; give a new folder (or --grow to grow {src} in place)")
+    if dst.resolve() == src.resolve() or src.resolve() in dst.resolve().parents:
+        raise ValueError(f"--grow-into {dst}: must lie outside the library {src}")
+    shutil.copytree(src, dst, ignore=shutil.ignore_patterns(".*.tmp", ".tmp-*"))
+    console.print(f"copied the library {src} to {dst}; growing the copy")
+    return dst
 
 
 def resolve_config(preset_name: str = "default", config_file: Path | None = None, segmenter: str | None = None,
@@ -108,7 +147,12 @@ def run_with_progress(sequence: Path, assets: Path, out: Path, cfg, fmt: str = "
         source = FolderSource(sequence, stride=stride, max_frames=max_frames, poses=poses,
                               allow_incomplete=allow_incomplete)
     library = AssetLibrary.load(assets)
-    context = backends.BuildContext(library=library, sequence_dir=Path(sequence))
+    context = backends.BuildContext(library=library, sequence_dir=Path(sequence),
+                                    run={"sequence": str(sequence), "out": str(out)})
+    if cfg.growth.enabled:
+        from assetmap.growth.observation import frame_reader_for
+
+        context.frame_reader = frame_reader_for(source)
     embedder = backends.build("embedder", cfg.retrieval.embedder, cfg, context)
     with console.status(f"loading the retrieval index of {len(library)} assets (built once, then cached)"):
         retriever = Retriever.for_library(library, embedder, config=cfg.retrieval.index)
@@ -138,6 +182,15 @@ def _print_run_summary(result) -> None:
         table.add_row(k, str(v))
     console.print(table)
     console.print(f"{t['frames']} frames, {t['end_to_end_per_frame']['mean_s'] * 1000:.0f} ms per frame end to end")
+    growth = result.scene.metadata.get("growth")
+    if growth is not None:
+        for a in growth["assets"]:
+            fit = a["refit"]
+            placed = f"refitted, fitness {fit['fitness']:.2f}" if fit else "not chosen by the refit"
+            console.print(f"  grew {a['asset_id']} ({a['category']}, {a['faces']} faces) from slot {a['slot_id']}: "
+                          f"{placed}")
+        if not growth["assets"]:
+            console.print("  grew no asset (no well-observed slot without a match)")
     for name, path in result.outputs.items():
         console.print(f"  {name:8s} {path}")
 

@@ -18,6 +18,8 @@ class Synth:
     """Scene kind: the in-library split (small_office, hallway, lounge) or the unseen split (furniture not in the library)."""
     seed: int = 0
     """Seed of layout, trajectory and noise (same seed, same sequence)."""
+    trajectory_seed: int | None = None
+    """Seed of the trajectory and sensor noise only (default: --seed): the same room, another sequence."""
     frames: int | None = None
     """Number of frames (default: the scene's default trajectory, 130 / 380 / 340; unseen 150 / 320 / 300)."""
     fps: float | None = None
@@ -56,7 +58,7 @@ class Synth:
                         "lounge": SceneConfig(wall_height_m=3.0)}[self.scene]
             scene_config = replace(defaults, variant_fraction=self.variant_fraction, library_seed=self.library_seed)
         config = SynthConfig(
-            scene=self.scene, seed=self.seed,
+            scene=self.scene, seed=self.seed, trajectory_seed=self.trajectory_seed,
             scene_config=scene_config,
             trajectory=TrajectoryConfig(fps=self.fps, frames=self.frames),
             sensor=SensorConfig.clean() if self.clean else SensorConfig(),

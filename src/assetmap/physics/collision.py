@@ -276,19 +276,30 @@ class ColliderCache:
         if parts is None:
             t0 = time.perf_counter()
             hulls, method = decompose(asset_id, mesh, self.config)
-            seconds = time.perf_counter() - t0
-            volumes = np.array([h.volume for h in hulls])
-            centroid = (np.array([h.center_mass for h in hulls]) * volumes[:, None]).sum(0) / volumes.sum()
-            self.cache_dir.mkdir(parents=True, exist_ok=True)
-            _write_parts(obj_path, hulls)
-            write_json(meta_path, {
-                "asset_id": asset_id, "key": key, "method": method, "n_parts": len(hulls),
-                "volume_m3": float(volumes.sum()), "centroid": centroid.tolist(),
-                "seconds": seconds, "settings": self.config.fingerprint(),
-            })
-            log.debug("asset %r: %d convex parts by %s in %.2f s", asset_id, len(hulls), method, seconds)
-            parts = ConvexParts(asset_id, obj_path, len(hulls), float(volumes.sum()), centroid, method,
-                                key, seconds=seconds, cached=False)
+            parts = self.put(asset_id, mesh, hulls, method, time.perf_counter() - t0)
+        self._memo[key] = parts
+        return parts
+
+    def put(self, asset_id: str, mesh: trimesh.Trimesh, hulls: list[trimesh.Trimesh], method: str,
+            seconds: float = 0.0) -> ConvexParts:
+        """Cache ``hulls`` (convex parts, asset frame) as the collider of ``mesh``, as a
+        decomposition would (an asset made with its own parts, e.g. from observation)."""
+        _check_mesh(asset_id, mesh)
+        key = hashlib.sha1(f"{mesh_hash(mesh)}|{self.config.fingerprint()}".encode()).hexdigest()[:16]
+        stem = self.cache_dir / f"{_safe_name(asset_id)}-{key}"
+        obj_path, meta_path = stem.with_suffix(".obj"), stem.with_suffix(".json")
+        volumes = np.array([h.volume for h in hulls])
+        centroid = (np.array([h.center_mass for h in hulls]) * volumes[:, None]).sum(0) / volumes.sum()
+        self.cache_dir.mkdir(parents=True, exist_ok=True)
+        _write_parts(obj_path, hulls)
+        write_json(meta_path, {
+            "asset_id": asset_id, "key": key, "method": method, "n_parts": len(hulls),
+            "volume_m3": float(volumes.sum()), "centroid": centroid.tolist(),
+            "seconds": seconds, "settings": self.config.fingerprint(),
+        })
+        log.debug("asset %r: %d convex parts by %s in %.2f s", asset_id, len(hulls), method, seconds)
+        parts = ConvexParts(asset_id, obj_path, len(hulls), float(volumes.sum()), centroid, method,
+                            key, seconds=seconds, cached=False)
         self._memo[key] = parts
         return parts
 

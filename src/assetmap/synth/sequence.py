@@ -39,6 +39,9 @@ class SynthConfig:
     """Scene kind: small_office, hallway, lounge (in-library split) or unseen_office, unseen_lounge, unseen_suite."""
     seed: int = 0
     """Seed of the scene layout, trajectory and sensor noise."""
+    trajectory_seed: int | None = None
+    """Seed of the trajectory and sensor noise alone (None: ``seed``): another sequence of
+    the same room and furniture, driven and sensed differently."""
     scene_config: SceneConfig | UnseenConfig | None = None
     """Layout options (None: the scene kind's defaults; an UnseenConfig for the unseen kinds)."""
     trajectory: TrajectoryConfig = field(default_factory=TrajectoryConfig)
@@ -83,14 +86,16 @@ def synthesize(
     """
     out_dir = Path(out_dir)
     scene = make_scene(config.scene, config.seed, config.scene_config)
-    traj = plan_trajectory(scene, config.trajectory, seed=config.seed)
+    run_seed = config.seed if config.trajectory_seed is None else config.trajectory_seed
+    traj = plan_trajectory(scene, config.trajectory, seed=run_seed)
     K = CameraIntrinsics.realsense_d435(config.width, config.height)
     renderer = SceneRenderer(scene.render_meshes(), K, config.render)
     sensor = SensorModel(config.sensor, fx=K.fx)
-    rng = np.random.default_rng([int(config.seed), 1234])
+    rng = np.random.default_rng([int(run_seed), 1234])
     T_odom = odometry_poses(traj.T_world_cam, config.sensor, rng)
     meta = {
-        "scene": scene.name, "seed": config.seed, "split": split_of(scene.name), "counts": scene.counts(),
+        "scene": scene.name, "seed": config.seed, "trajectory_seed": run_seed, "split": split_of(scene.name),
+        "counts": scene.counts(),
         "class_ids": CLASS_IDS, "fps": traj.fps, "renderer": "open3d RaycastingScene",
         "sensor_clean": config.sensor == SensorConfig.clean(),
     }
