@@ -15,6 +15,7 @@ from typing import Any
 
 from assetmap.fusion.floor_grid import FloorGridConfig
 from assetmap.fusion.volume import VolumeConfig
+from assetmap.localization.config import LocalizationConfig
 from assetmap.perception.geometric import GeometricSegmenterConfig
 from assetmap.perception.oracle import OracleConfig
 from assetmap.perception.structure import StructureConfig
@@ -101,6 +102,9 @@ class MapperConfig:
 
     frames: FrameConfig = field(default_factory=FrameConfig)
     """Frame selection and preprocessing."""
+    localization: LocalizationConfig = field(default_factory=LocalizationConfig)
+    """Pose refinement against the fused map before each frame is fused (off unless
+    enabled; `assetmap run --poses refined`, the default, turns it on)."""
     volume: VolumeConfig = field(default_factory=VolumeConfig)
     """The world volume every frame is fused into (TSDF and keyframes)."""
     floor_grid: FloorGridConfig = field(default_factory=FloorGridConfig)

@@ -2,7 +2,7 @@
 
 ``Mapper`` only schedules the stages (:mod:`assetmap.stages`):
 
-    add(frame):  gate -> fusion (world volume) -> perception (slots)
+    add(frame):  gate -> localization (pose refined) -> fusion (world volume) -> perception (slots)
                  every fit_every_n_frames:    fitting (retrieve, register, explain)
                  every reconcile.every_n_frames: reconciliation
     finish():    perception (flush) -> fitting (what changed) -> [growth] -> reconciliation
@@ -29,6 +29,7 @@ from assetmap.stages.fitting import FittingStage
 from assetmap.stages.fusion import FusionStage
 from assetmap.stages.gate import FrameGate
 from assetmap.stages.growth import GrowthStage
+from assetmap.stages.localization import LocalizationStage
 from assetmap.stages.perception import build_perception, scene_points
 from assetmap.stages.reconcile import ReconcileStage
 from assetmap.stages.retrieval import RetrievalStage
@@ -60,6 +61,7 @@ class Mapper:
         context = context or backends.BuildContext(library=library)
         self.config, self.library = config, library
         self.fusion = FusionStage(config.volume, config.floor_grid)
+        self.localization = LocalizationStage(config.localization, self.fusion, config.frames.max_range_m)
         self.volume = context.volume = self.fusion.volume
         hulls = HullCache(library)
         self.gate = FrameGate(config.frames)
@@ -97,7 +99,7 @@ class Mapper:
             log.warning("frame %d (%s) skipped: %s", frame.index, frame.source or "-", report.skipped)
             self.reports.append(report)
             return report
-        t0 = time.perf_counter()
+        frame, t0 = self.localization.refine(frame, self.perception), time.perf_counter()
         self.fusion.integrate(frame, cfg.frames.max_range_m, self.perception.floor_z)
         fusion_s = time.perf_counter() - t0
         seen = self.perception.add(frame)
@@ -109,9 +111,7 @@ class Mapper:
             t = time.perf_counter()
             self._reconcile()
             report.timings["reconciliation"] = time.perf_counter() - t
-        report.detections = seen.detections
-        report.slots = len(self.slots)
-        report.objects = len(self.kept)
+        report.detections, report.slots, report.objects = seen.detections, len(self.slots), len(self.kept)
         self.reports.append(report)
         return report
 
@@ -181,7 +181,7 @@ class Mapper:
             "fitting": self.fitting.state(),
             "reports": [r.to_dict() for r in self.reports],
         }
-        fusion = {f"fusion/{k}": v for k, v in self.fusion.state_arrays().items()}
+        fusion = {f"fusion/{k}": v for k, v in self.fusion.state_arrays().items()} | self.localization.state_arrays()
         return state, {**{f"perception/{k}": v for k, v in arrays.items()}, **fusion}
 
     def restore(self, state: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
@@ -191,6 +191,7 @@ class Mapper:
             return {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)}
 
         self.fusion.load_state(part("fusion/"))
+        self.localization.load_state(part("localization/"))
         self.perception.load_state(state["perception"], part("perception/"))
         self.gate.load_state(state["gate"])
         self.fitting.load_state(state["fitting"])

@@ -5,7 +5,7 @@ frames (so ``resume=True`` continues a killed run and produces the same map), an
 writes the outputs documented in ``docs/formats.md``:
 
     OUT/map.json  map.usda  map.glb  topdown.png  slots.npz  floor_grid.npz  timings.json
-        report.json  config.json
+        report.json  config.json  [trajectory_refined.txt: with pose refinement]
 
 ``map.json`` and ``report.json`` hold no wall-clock times, so identical runs write
 identical files; every timing is in ``timings.json``.
@@ -129,6 +129,9 @@ def run_sequence(
     outputs = write_outputs(scene, library, out_dir)
     outputs["slots"] = write_npz(out_dir / "slots.npz", slot_arrays(mapper.slots))
     outputs["floor_grid"] = mapper.fusion.floor.save(out_dir / "floor_grid.npz")
+    localization = getattr(mapper, "localization", None)
+    if localization is not None and localization.enabled:
+        outputs["trajectory"] = localization.write_trajectory(out_dir / "trajectory_refined.txt")
     timings = timing_summary(mapper, wall)
     outputs["timings"] = write_json(out_dir / "timings.json", timings)
     outputs["report"] = write_json(out_dir / "report.json", {
@@ -140,6 +143,8 @@ def run_sequence(
         "objects_by_category": _count_by(scene),
         "settling": scene.metadata.get("settling", {}),
         **({"growth": scene.metadata["growth"]} if "growth" in scene.metadata else {}),
+        **({"frames_unrefined": localization.unrefined, "localization": localization.summary()}
+           if localization is not None and localization.enabled else {}),
     })
     ckpt_path.unlink(missing_ok=True)
     return RunResult(scene, out_dir, outputs, timings)
@@ -182,10 +187,20 @@ def timing_summary(mapper: Mapper, wall_s: float) -> dict[str, Any]:
         "end_to_end_per_frame": {"mean_s": wall_s / max(1, len(frames)),
                                  "std_s": float(total_frame.std())},
         "end_to_end_per_object_s": wall_s / n_obj,
-        "stages_per_frame": per_stage,
+        "stages_per_frame": per_stage | _localization_timing(mapper),
         "finish": finish,
         "per_frame": [r.to_dict() for r in mapper.reports],
     }
+
+
+def _localization_timing(mapper: Mapper) -> dict[str, dict[str, float]]:
+    """Pose refinement's seconds per mapped frame (kept by its stage, loop closures included)."""
+    loc = getattr(mapper, "localization", None)
+    if loc is None or not loc.enabled or not len(loc.seconds_per_frame()):
+        return {}
+    s = loc.seconds_per_frame()
+    return {"localization": {"mean_s": float(s.mean()), "std_s": float(s.std()), "total_s": float(s.sum()),
+                             "median_s": float(np.median(s))}}
 
 
 def _count_by(scene: SceneMap) -> dict[str, int]:

@@ -43,8 +43,10 @@ class Run:
     """Continue a killed run from OUT/checkpoint.npz (refused if it belongs to another run)."""
     no_settle: bool = False
     """Skip physics settling (the same as --physics none)."""
-    poses: Literal["recorded", "ground_truth"] = "recorded"
-    """Sequence folders only: map with the recorded poses (odometry) or with gt/poses.json."""
+    poses: Literal["refined", "recorded", "ground_truth"] = "refined"
+    """refined: the recorded poses (odometry, or a dataset's) refined against the map as it
+    is built (docs/localization.md; writes OUT/trajectory_refined.txt); recorded: the
+    recorded poses as they are; ground_truth: a sequence folder's gt/poses.json."""
     allow_incomplete: bool = False
     """Map a sequence folder whose writer was interrupted (the frames it finished)."""
     grow: bool = False
@@ -123,9 +125,11 @@ def resolve_config(preset_name: str = "default", config_file: Path | None = None
 
 
 def run_with_progress(sequence: Path, assets: Path, out: Path, cfg, fmt: str = "auto", stride: int = 1,
-                      max_frames: int | None = None, resume: bool = False, poses: str = "recorded",
+                      max_frames: int | None = None, resume: bool = False, poses: str = "refined",
                       allow_incomplete: bool = False):
-    """Open the source and library, then run the pipeline with a rich progress bar."""
+    """Open the source and library, then run the pipeline with a rich progress bar.
+    ``poses``: ``refined`` (the source's poses refined against the map: turns on
+    ``cfg.localization``), ``recorded`` or ``ground_truth`` (sequence folders)."""
     from rich.progress import TextColumn
 
     from assetmap import backends
@@ -136,7 +140,10 @@ def run_with_progress(sequence: Path, assets: Path, out: Path, cfg, fmt: str = "
     from assetmap.pipeline import run_sequence
     from assetmap.retrieval.index import Retriever
 
-    if poses == "recorded":
+    if poses not in ("refined", "recorded", "ground_truth"):
+        raise ValueError(f"--poses must be refined, recorded or ground_truth, got {poses!r}")
+    cfg.localization.enabled = poses == "refined"
+    if poses in ("refined", "recorded"):
         source = open_source(sequence, format=fmt, stride=stride, max_frames=max_frames,
                              allow_incomplete=allow_incomplete)
     else:
@@ -148,7 +155,7 @@ def run_with_progress(sequence: Path, assets: Path, out: Path, cfg, fmt: str = "
                               allow_incomplete=allow_incomplete)
     library = AssetLibrary.load(assets)
     context = backends.BuildContext(library=library, sequence_dir=Path(sequence),
-                                    run={"sequence": str(sequence), "out": str(out)})
+                                    run={"sequence": str(Path(sequence).resolve()), "out": str(Path(out).resolve())})
     if cfg.growth.enabled:
         from assetmap.growth.observation import frame_reader_for
 

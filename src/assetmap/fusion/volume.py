@@ -118,6 +118,8 @@ class Keyframe:
             a ray passed behind a point only where even its neighbours did, which keeps
             thin parts a few centimetres off (chair legs, slats) from counting as seen
             through.
+        rgb: (h, w, 3) uint8 colour at the same stride (re-fusion after a pose change),
+            or None.
     """
 
     index: int
@@ -125,6 +127,7 @@ class Keyframe:
     depth_m: np.ndarray
     K: np.ndarray
     nearest_m: np.ndarray | None = None
+    rgb: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if self.nearest_m is None:
@@ -212,7 +215,8 @@ class WorldVolume:
         k = c.keyframe_stride // c.stride if c.keyframe_stride >= c.stride else 1
         K = K_strided.copy()
         K[:2] /= k
-        self.keyframes.append(Keyframe(frame.index, T.copy(), depth_strided[::k, ::k].astype(np.float16), K))
+        self.keyframes.append(Keyframe(frame.index, T.copy(), depth_strided[::k, ::k].astype(np.float16), K,
+                                       rgb=np.ascontiguousarray(frame.rgb[::c.stride * k, ::c.stride * k])))
 
     # --- surface ----------------------------------------------------------------------
 
@@ -238,10 +242,14 @@ class WorldVolume:
         leave apart)."""
         return unpack_keys(self.occupied) * self.config.voxel_m
 
-    def _extract(self, packed_blocks: np.ndarray) -> tuple[SurfaceVoxels, np.ndarray, np.ndarray]:
+    def _extract(self, packed_blocks: np.ndarray, min_weight: int | None = None,
+                 interior: bool = False) -> tuple[SurfaceVoxels, np.ndarray, np.ndarray]:
         """Surface voxels of the given blocks (the voxels within half a voxel of the zero
         crossing, moved onto the surface along the TSDF gradient), and the packed keys
-        and blocks of their occupied voxels (at most half a voxel in front of a surface)."""
+        and blocks of their occupied voxels (at most half a voxel in front of a surface);
+        voxels need ``min_weight`` observations (default: the config's). ``interior``
+        keeps only surface voxels whose neighbours in their block were all observed (at
+        the edge of what was seen the gradient, hence the normal, tilts outwards)."""
         o3c, c = self._o3c, self.config
         r = c.block_resolution
         empty = (SurfaceVoxels.empty(), np.zeros(0, np.int64), np.zeros(0, np.int64))
@@ -255,10 +263,14 @@ class WorldVolume:
         tsdf = self._grid.attribute("tsdf").numpy()[buf, ..., 0]  # (B, z, y, x)
         weight = self._grid.attribute("weight").numpy()[buf, ..., 0]
         color = self._grid.attribute("color").numpy()[buf]
-        observed = weight >= c.min_weight
+        observed = weight >= (c.min_weight if min_weight is None else min_weight)
         ob, oz, oy, ox = np.nonzero(observed & (tsdf * c.trunc_voxels <= 0.5))
         occupied = pack_keys(coords[ob] * r + np.stack([ox, oy, oz], 1))
         near = (np.abs(tsdf) * c.trunc_voxels <= 0.5) & observed
+        if interior:
+            from scipy.ndimage import minimum_filter
+
+            near &= minimum_filter(weight > 0, size=(1, 3, 3, 3), mode="nearest")
         if not near.any():
             return SurfaceVoxels.empty(), occupied, packed_blocks[ob]
         # Gradient of the TSDF inside each block (one-sided at block faces), in (z, y, x).
@@ -373,6 +385,8 @@ class WorldVolume:
             out[f"surf_{f}"] = getattr(self.surface, f)
         for i, k in enumerate(self.keyframes):
             out[f"kf_depth_{i}"] = k.depth_m
+            if k.rgb is not None:
+                out[f"kf_rgb_{i}"] = k.rgb
         return out
 
     def load_state(self, arrays: dict[str, np.ndarray]) -> None:
@@ -388,6 +402,61 @@ class WorldVolume:
         self.occupied, self._occupied_blocks = arrays["occupied"], arrays["occupied_blocks"]
         self.surface = SurfaceVoxels(*(arrays[f"surf_{f}"] for f in
                                        ("keys", "blocks", "points", "normals", "colors", "weights")))
-        self.keyframes = [Keyframe(int(i), T, arrays[f"kf_depth_{n}"], K) for n, (i, T, K) in
+        self.keyframes = [Keyframe(int(i), T, arrays[f"kf_depth_{n}"], K, rgb=arrays.get(f"kf_rgb_{n}"))
+                          for n, (i, T, K) in
                           enumerate(zip(arrays["kf_index"], arrays["kf_pose"], arrays["kf_K"], strict=True))]
         self.frames_integrated = int(arrays["meta"][0])
+
+    # --- the surface in view (frame-to-model tracking) --------------------------------
+
+    def surface_in_view(self, T_world_cam: np.ndarray, K: np.ndarray, depth_m: np.ndarray, max_depth_m: float,
+                        min_weight: int | None = None) -> SurfaceVoxels:
+        """The surface voxels of the blocks that (h, w) depth ``depth_m`` (metres, 0 =
+        invalid; a frame's, strided) with (3, 3) intrinsics ``K`` would touch from
+        ``T_world_cam``: extracted fresh from the TSDF (everything integrated so far, with
+        at least ``min_weight`` observations, default the config's; only where the
+        neighbourhood was observed, so the normals are sound), without touching the
+        surface cache, so the cost follows the view, not the map."""
+        o3d, o3c, c = self._o3d, self._o3c, self.config
+        if self.n_blocks == 0:
+            return SurfaceVoxels.empty()
+        intr = o3c.Tensor(np.asarray(K, np.float64), o3c.float64)
+        extr = o3c.Tensor(np.linalg.inv(T_world_cam), o3c.float64)
+        depth_mm = np.where(depth_m < max_depth_m, np.round(depth_m * 1000.0), 0).astype(np.uint16)
+        blocks = self._grid.compute_unique_block_coordinates(o3d.t.geometry.Image(o3c.Tensor(depth_mm)), intr, extr,
+                                                             1000.0, max_depth_m, c.trunc_voxels)
+        if blocks.shape[0] == 0:
+            return SurfaceVoxels.empty()
+        surface, _, _ = self._extract(np.unique(pack_keys(blocks.numpy())), min_weight, interior=True)
+        return surface
+
+    # --- re-fusion (poses changed) ---------------------------------------------------------
+
+    def refuse(self, T_world_cam: np.ndarray, max_depth_m: float) -> None:
+        """Rebuild the TSDF from the keyframes at new poses ((K, 4, 4), one per keyframe,
+        in order): each keyframe's stored depth and colour is integrated again, the
+        keyframes take the new poses, and the whole surface is re-extracted on the next
+        :meth:`update_surface`. Frames that were not keyframes are not re-fused, so the
+        rebuilt volume has fewer observations than the original."""
+        poses = np.asarray(T_world_cam, np.float64).reshape(-1, 4, 4)
+        if len(poses) != len(self.keyframes):
+            raise ValueError(f"WorldVolume.refuse: {len(poses)} poses for {len(self.keyframes)} keyframes")
+        o3d, o3c, c = self._o3d, self._o3c, self.config
+        self._grid = self._new_grid()
+        for kf, T in zip(self.keyframes, poses, strict=True):
+            kf.T_world_cam = T.copy()
+            depth = kf.depth_m.astype(np.float32)
+            depth_mm = np.where(depth < max_depth_m, np.round(depth * 1000.0), 0).astype(np.uint16)
+            rgb = kf.rgb if kf.rgb is not None else np.full((*depth.shape, 3), 128, np.uint8)
+            intr = o3c.Tensor(np.asarray(kf.K, np.float64), o3c.float64)
+            extr = o3c.Tensor(np.linalg.inv(T), o3c.float64)
+            d_img = o3d.t.geometry.Image(o3c.Tensor(depth_mm))
+            c_img = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(rgb)))
+            blocks = self._grid.compute_unique_block_coordinates(d_img, intr, extr, 1000.0, max_depth_m,
+                                                                 c.trunc_voxels)
+            self._grid.integrate(blocks, d_img, c_img, intr, intr, extr, 1000.0, max_depth_m, c.trunc_voxels)
+        hm = self._grid.hashmap()
+        self.dirty = set(pack_keys(hm.key_tensor().numpy()[hm.active_buf_indices().numpy()]).tolist())
+        self.surface = SurfaceVoxels.empty()
+        self.occupied = np.zeros(0, np.int64)
+        self._occupied_blocks = np.zeros(0, np.int64)
