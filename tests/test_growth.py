@@ -296,12 +296,14 @@ def test_the_index_grows_by_exactly_the_new_asset(tmp_path):
 
 class FakeSam3d:
     """Stands in for SAM 3D Objects' pipeline: from the RGBA image and pointmap it is given,
-    returns the box of the masked points in the model's output convention (a glTF-axes mesh
-    and a layout quaternion / translation / scale)."""
+    returns the convex hull of the masked points (their box with ``hull=False``) in the
+    model's output convention (a glTF-axes mesh and a layout quaternion / translation /
+    scale)."""
 
-    def __init__(self, quaternion=(1.0, 0.0, 0.0, 0.0), scale=0.5):
+    def __init__(self, quaternion=(1.0, 0.0, 0.0, 0.0), scale=0.5, hull=False):
         self.q = np.asarray(quaternion, float) / np.linalg.norm(quaternion)
         self.scale = scale
+        self.hull = hull
         self.calls = []
 
     def run(self, rgba, mask, seed, pointmap=None, **kwargs):
@@ -311,7 +313,11 @@ class FakeSam3d:
         alpha = rgba[..., 3] > 0
         pm = np.asarray(pointmap)[alpha]
         pm = pm[np.all(np.isfinite(pm), axis=1)]
-        box = trimesh.creation.box(bounds=[pm.min(0), pm.max(0)])  # in the pointmap frame
+        if self.hull:
+            lo, hi = np.percentile(pm, 2, axis=0), np.percentile(pm, 98, axis=0)
+            box = trimesh.convex.convex_hull(pm[np.all((pm >= lo) & (pm <= hi), axis=1)])
+        else:
+            box = trimesh.creation.box(bounds=[pm.min(0), pm.max(0)])  # in the pointmap frame
         self.box_p3d = np.asarray(box.vertices)
         t = pm.mean(0)
         R = quaternion_matrix(self.q)

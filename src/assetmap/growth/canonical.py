@@ -1,9 +1,10 @@
 """The library frame of a new asset: z up, metres, origin at the footprint centre on the
 floor, front +x (the side the cameras saw most).
 
-The footprint's axes are those of its smallest-area bounding rectangle (from the edges
-of the convex hull of the points' xy, robust extents at the 1st-99th percentile); of the
-rectangle's four outward directions, +x is the one that points most toward the cameras.
+The footprint's axes are those its vertical faces' normals agree on (box-like objects),
+else those of its smallest-area bounding rectangle (from the edges of the convex hull of
+the points' xy, robust extents at the 1st-99th percentile); of the four outward
+directions, +x is the one that points most toward the cameras.
 """
 
 from __future__ import annotations
@@ -12,24 +13,29 @@ import numpy as np
 import trimesh
 
 
-def footprint_yaw(points_xy: np.ndarray, cameras_xy: np.ndarray | None = None) -> float:
+def footprint_yaw(points_xy: np.ndarray, cameras_xy: np.ndarray | None = None,
+                  normals_xy: np.ndarray | None = None) -> float:
     """Yaw (radians) of the asset's +x axis in the world for (N, 2) world xy points.
 
-    ``cameras_xy`` (V, 2): the cameras that saw the object; +x points toward them (None:
-    the rectangle's longer side is the front, as for the library's furniture).
+    ``normals_xy`` (N, 2): the points' normals projected on the floor; when their
+    directions agree on two perpendicular axes (the faces of a box-like object), those
+    are the axes; otherwise the smallest-area rectangle's. ``cameras_xy`` (V, 2): the
+    cameras that saw the object; +x points toward them (None: the rectangle's longer
+    side is the front, as for the library's furniture).
     """
     xy = np.asarray(points_xy, np.float64).reshape(-1, 2)
     if len(xy) < 3:
         return 0.0
-    angles = _hull_edge_angles(xy)
-    best, best_area = 0.0, np.inf
-    for a in angles:
-        c, s = np.cos(a), np.sin(a)
-        u = xy @ np.array([c, s])
-        v = xy @ np.array([-s, c])
-        area = np.ptp(np.percentile(u, [1, 99])) * np.ptp(np.percentile(v, [1, 99]))
-        if area < best_area - 1e-9:
-            best, best_area = float(a), area
+    best = _normal_axes(normals_xy) if normals_xy is not None else None
+    if best is None:
+        best, best_area = 0.0, np.inf
+        for a in _hull_edge_angles(xy):
+            c, s = np.cos(a), np.sin(a)
+            u = xy @ np.array([c, s])
+            v = xy @ np.array([-s, c])
+            area = np.ptp(np.percentile(u, [1, 99])) * np.ptp(np.percentile(v, [1, 99]))
+            if area < best_area - 1e-9:
+                best, best_area = float(a), area
     centre = _rect_centre(xy, best)
     dirs = best + np.array([0.0, 0.5, 1.0, 1.5]) * np.pi
     if cameras_xy is not None and len(cameras_xy):
@@ -58,11 +64,31 @@ def frame_of(points_world: np.ndarray, floor_z: float, yaw: float) -> np.ndarray
     return T
 
 
-def canonical_frame(points_world: np.ndarray, floor_z: float, cameras_world: np.ndarray | None = None) -> np.ndarray:
-    """T_world_asset of an object from (N, 3) world points on it (see the module docstring)."""
+def canonical_frame(points_world: np.ndarray, floor_z: float, cameras_world: np.ndarray | None = None,
+                    normals_world: np.ndarray | None = None) -> np.ndarray:
+    """T_world_asset of an object from (N, 3) world points on it (and their normals; see
+    the module docstring)."""
     pts = np.asarray(points_world, np.float64).reshape(-1, 3)
     cams = None if cameras_world is None else np.asarray(cameras_world, np.float64).reshape(-1, 3)[:, :2]
-    return frame_of(pts, floor_z, footprint_yaw(pts[:, :2], cams))
+    nxy = None if normals_world is None else np.asarray(normals_world, np.float64).reshape(-1, 3)
+    if nxy is not None:
+        nxy = nxy[:, :2] * (np.abs(nxy[:, 2]) < 0.5)[:, None]  # the vertical faces' normals only
+    return frame_of(pts, floor_z, footprint_yaw(pts[:, :2], cams, nxy))
+
+
+def _normal_axes(normals_xy: np.ndarray, min_agreement: float = 0.5) -> float | None:
+    """The angle (mod 90 degrees) of the two perpendicular axes the horizontal normals
+    point along, when at least ``min_agreement`` of their weight agrees (else None)."""
+    n = np.asarray(normals_xy, np.float64).reshape(-1, 2)
+    length = np.linalg.norm(n, axis=1)
+    n, length = n[length > 0.3], length[length > 0.3]
+    if len(n) < 20:
+        return None
+    theta = np.arctan2(n[:, 1], n[:, 0])
+    resultant = np.sum(length * np.exp(4j * theta)) / np.sum(length)
+    if abs(resultant) < min_agreement:
+        return None
+    return float(np.angle(resultant) / 4) % (np.pi / 2)
 
 
 def to_asset_frame(mesh_world: trimesh.Trimesh, T_world_asset: np.ndarray) -> trimesh.Trimesh:

@@ -122,7 +122,8 @@ def build_observation(slots: list, volume, floor_z: float, walls: list[dict], la
         walls: the run's wall dicts (``normal . p = offset``).
         label: the segmenter's label, or None.
         max_views: keyframes kept (those nearest the object that have it in front).
-        images: how many views (those seeing the most of it) get an RGB image.
+        images: how many views (those seeing the most of it) get an RGB image (and every
+            view a mask of the object; with 0, the masks are left empty).
         frame_reader: reads a frame by index for those images (None: fused colours splatted).
     """
     pts = np.vstack([s.points() for s in slots]).astype(np.float32)
@@ -136,7 +137,9 @@ def build_observation(slots: list, volume, floor_z: float, walls: list[dict], la
     kfs = kfs[:max_views]
     sample = pts[:: max(1, len(pts) // 400)]
     seen = visibility(sample, kfs)
-    views = [View(kf.T_world_cam, kf.K, kf.depth_m.astype(np.float32), _mask(pts, kf), frame=kf.index) for kf in kfs]
+    # Masks only for generators that read images (the observation mesher carves with depth).
+    views = [View(kf.T_world_cam, kf.K, kf.depth_m.astype(np.float32),
+                  _mask(pts, kf) if images > 0 else np.zeros(kf.depth_m.shape, bool), frame=kf.index) for kf in kfs]
     if images > 0 and views:
         best = np.argsort(-seen.sum(1), kind="stable")[:images]
         for i in best.tolist():
@@ -146,25 +149,30 @@ def build_observation(slots: list, volume, floor_z: float, walls: list[dict], la
                        tuple(s.slot_id for s in slots), planes, weights)
 
 
-def _mask(pts: np.ndarray, kf, tolerance_m: float = 0.1) -> np.ndarray:
-    """(h, w) bool: the keyframe's pixels that saw the object's points (dilated by a pixel)."""
-    from scipy.ndimage import binary_dilation
-
+def _mask(pts: np.ndarray, kf, tolerance_m: float = 0.1, voxel_m: float = 0.03) -> np.ndarray:
+    """(h, w) bool: the view's pixels that saw the object: each point splatted over the
+    pixels its voxel covers (nearest point first), kept where the view's depth agrees
+    with it (the background around the object is left out)."""
     h, w = kf.depth_m.shape
-    mask = np.zeros((h, w), bool)
     cam = (pts.astype(np.float64) - kf.T_world_cam[:3, 3]) @ kf.T_world_cam[:3, :3]
     z = cam[:, 2]
     front = z > 0.1
+    zbuf = np.full((h, w), np.inf)
     if not front.any():
-        return mask
-    u = np.floor(kf.K[0, 0] * cam[front, 0] / z[front] + kf.K[0, 2] + 0.5).astype(np.int64)
-    v = np.floor(kf.K[1, 1] * cam[front, 1] / z[front] + kf.K[1, 2] + 0.5).astype(np.int64)
-    inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
-    u, v, zf = u[inside], v[inside], z[front][inside]
-    d = kf.depth_m[v, u].astype(np.float32)
-    ok = (d > 0) & (np.abs(d - zf) < tolerance_m)
-    mask[v[ok], u[ok]] = True
-    return binary_dilation(mask, iterations=1) & (kf.depth_m > 0)
+        return np.zeros((h, w), bool)
+    zf = z[front]
+    u = np.floor(kf.K[0, 0] * cam[front, 0] / zf + kf.K[0, 2] + 0.5).astype(np.int64)
+    v = np.floor(kf.K[1, 1] * cam[front, 1] / zf + kf.K[1, 2] + 0.5).astype(np.int64)
+    radius = np.ceil(0.5 * kf.K[0, 0] * voxel_m / zf).astype(np.int64) - 1
+    for r in np.unique(np.clip(radius, 0, 12)).tolist():
+        sel = np.clip(radius, 0, 12) == r
+        for du in range(-r, r + 1):
+            for dv in range(-r, r + 1):
+                uu, vv = u[sel] + du, v[sel] + dv
+                ok = (uu >= 0) & (uu < w) & (vv >= 0) & (vv < h)
+                np.minimum.at(zbuf, (vv[ok], uu[ok]), zf[sel][ok])
+    depth = kf.depth_m.astype(np.float64)
+    return np.isfinite(zbuf) & (depth > 0) & (np.abs(depth - zbuf) < tolerance_m)
 
 
 def _with_image(view: View, pts: np.ndarray, volume, frame_reader: FrameReader | None) -> View:

@@ -134,7 +134,9 @@ class ObservedMesher:
             raise GenerationError(f"slot {obs.slot_id}: {np.count_nonzero(~on_wall)} points off the walls, "
                                   f"need {cfg.min_points}")
         world = obs.points_world[~on_wall].astype(np.float64)
-        T = canonical_frame(world, obs.floor_z, obs.camera_positions() if obs.views else None)
+        T = canonical_frame(world, obs.floor_z, obs.camera_positions() if obs.views else None,
+                            obs.normals_world[~on_wall])
+        T = _snap_to_wall(T, world, obs.walls, cfg.extend_to_wall_m)
         R, t = T[:3, :3], T[:3, 3]
         pts = (world - t) @ R
         nrm = obs.normals_world[~on_wall].astype(np.float64) @ R
@@ -352,6 +354,28 @@ def _wall_points(obs: Observation, margin_m: float) -> np.ndarray:
         facing = (obs.normals_world @ n > 0.7) | ~has_normal
         out |= (np.abs(dist) < margin_m) & facing
     return out
+
+
+def _snap_to_wall(T: np.ndarray, world: np.ndarray, walls: np.ndarray, reach_m: float,
+                  max_deg: float = 15.0) -> np.ndarray:
+    """``T`` turned to the nearest wall within ``reach_m`` of the points whose direction is
+    within ``max_deg`` of one of its axes (furniture stands square to the wall it is by)."""
+    best = None
+    for plane in walls:
+        dist = float(np.min(np.abs(world @ plane[:3] + plane[3])))
+        if dist > reach_m:
+            continue
+        wall_yaw = np.arctan2(plane[1], plane[0])
+        yaw = np.arctan2(T[1, 0], T[0, 0])
+        delta = (wall_yaw - yaw + np.pi / 4) % (np.pi / 2) - np.pi / 4
+        if abs(np.degrees(delta)) <= max_deg and (best is None or dist < best[0]):
+            best = (dist, delta)
+    if best is None:
+        return T
+    from assetmap.growth.canonical import frame_of
+
+    yaw = float(np.arctan2(T[1, 0], T[0, 0]) + best[1])
+    return frame_of(world, float(T[2, 3]), yaw)
 
 
 def _wall_behind(walls: np.ndarray, T: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float | None:

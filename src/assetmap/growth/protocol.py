@@ -32,7 +32,7 @@ class View:
         T_world_cam: (4, 4) camera-to-world pose (OpenCV axes).
         K: (3, 3) intrinsics of ``depth_m`` (and ``rgb``, ``mask``).
         depth_m: (h, w) float32 depth, metres; 0 = invalid.
-        mask: (h, w) bool, the object's pixels.
+        mask: (h, w) bool, the object's pixels (empty for generators that read no images).
         rgb: (h, w, 3) uint8 image, or None when the generator did not ask for images.
         frame: index of the frame the view was taken at.
     """

@@ -152,7 +152,8 @@ class GrowthResult:
         return {"assets": [a.to_dict() for a in self.assets],
                 "matched_grown": {str(k): v for k, v in sorted(self.matched_grown.items())},
                 "skipped": {str(k): v for k, v in sorted(self.skipped.items())},
-                "failed": {str(k): v for k, v in sorted(self.failed.items())}}
+                "failed": {str(k): v for k, v in sorted(self.failed.items())},
+                "refitted": sorted(self.refitted)}
 
 
 @dataclass
