@@ -452,3 +452,16 @@ def test_grown_asset_paths_are_relative_to_the_library(tmp_path):
     moved = tmp_path / "moved"
     Path(lib.root).rename(moved)
     assert AssetLibrary.load(moved).mesh(written.asset_id).is_watertight
+
+
+def test_a_grown_asset_can_be_taken_out_again(tmp_path):
+    lib = AssetLibrary.create(tmp_path / "lib")
+    generated, obs = _box_generated()
+    keep = write_asset(lib, generated, obs, "unknown", "observed object", {})
+    drop = write_asset(lib, generated, obs, "unknown", "observed object", {})
+    lib.remove_asset_folder(drop.asset_id, FOLDER)
+    again = AssetLibrary.load(lib.root)
+    assert again.ids == [keep.asset_id]
+    assert not (lib.root / FOLDER / drop.asset_id).exists() and (lib.root / FOLDER / keep.asset_id).is_dir()
+    with pytest.raises(ValueError, match="not a folder asset"):
+        build_library(tmp_path / "p", categories=["door"]).remove_asset_folder("door_00", FOLDER)

@@ -460,6 +460,20 @@ class AssetLibrary:
         entry.update(_jsonable(extra or {}))
         return self._put(entry, save=True)
 
+    def remove_asset_folder(self, asset_id: str, folder: str) -> None:
+        """Take out an asset added by :meth:`add_asset_folder`: its catalog entry first
+        (``catalog.json`` saved atomically), then its folder (a kill in between leaves an
+        orphan folder, which :meth:`remove_orphans` clears)."""
+        entry = self.entry(asset_id)
+        base = Path(entry["mesh"]).parent
+        if base != Path(folder) / asset_id:
+            raise ValueError(f"{self.root}: asset {asset_id!r} is not a folder asset of {folder}/")
+        self.assets = [a for a in self.assets if a.asset_id != asset_id]
+        del self._by_id[asset_id], self._entries[asset_id]
+        self._cache.pop(asset_id, None)
+        self.save()
+        shutil.rmtree(self.root / base, ignore_errors=True)
+
     def remove_orphans(self, folder: str) -> list[Path]:
         """Delete what killed :meth:`add_asset_folder` calls left in ``root/<folder>``: temporary
         folders, and asset folders no catalog entry uses. Returns the removed paths. Call it

@@ -47,7 +47,7 @@ class ObservedMesherConfig:
 
     voxel_m: float = 0.02
     """Resolution of the carved solid, metres (coarsened for large objects, see max_voxels)."""
-    max_voxels: int = 150_000
+    max_voxels: int = 100_000
     """Most voxels in the carving grid (the voxel grows for large objects: the cost bound)."""
     carve_margin_m: float = 0.02
     """A voxel is seen through when a view's depth lies this far behind it (plus range_margin)."""
@@ -90,7 +90,7 @@ class ObservedMesherConfig:
     """Face budget of the mesh (quadric decimation)."""
     min_points: int = 50
     """Fewest observed points to make a mesh from."""
-    max_views: int = 48
+    max_views: int = 32
     """Most views used for carving (those nearest the object)."""
     max_range_m: float = 6.0
     """Views farther than this from the object are not used for carving, metres."""
@@ -205,7 +205,7 @@ class ObservedMesher:
         near = np.isfinite(cKDTree(pts).query(centres, distance_upper_bound=max(cfg.keep_near_m, 0.75 * voxel))[0])
         free = np.zeros(len(centres), bool)
         test = ~near
-        free[test] = carve.free_views(centres[test]) >= cfg.min_free_views
+        free[test] = carve.free_views(centres[test], stop_at=cfg.min_free_views) >= cfg.min_free_views
         solid = (~free).reshape(dims)
         if cfg.extrude_to_floor:
             # The layers just above the floor cannot be carved (the floor's depth is within
@@ -318,15 +318,19 @@ class _Carver:
             self._nearest = out
         return self._nearest
 
-    def free_views(self, local: np.ndarray, robust: bool = False) -> np.ndarray:
+    def free_views(self, local: np.ndarray, robust: bool = False, stop_at: int | None = None) -> np.ndarray:
         """(N,) int32: views whose depth lies behind each (N, 3) asset-frame point
-        (``robust``: the nearest depth around its pixel, :meth:`nearest_depths`)."""
+        (``robust``: the nearest depth around its pixel, :meth:`nearest_depths`); with
+        ``stop_at``, a point stops being tested once that many views saw through it."""
         cfg = self.config
         depths = self.nearest_depths() if robust else [v.depth_m for v in self.views]
         world = local @ self.T[:3, :3].T + self.T[:3, 3]
         count = np.zeros(len(world), np.int32)
+        active = np.arange(len(world))
         for v, depth in zip(self.views, depths, strict=True):
-            cam = (world - v.T_world_cam[:3, 3]) @ v.T_world_cam[:3, :3]
+            if not len(active):
+                break
+            cam = (world[active] - v.T_world_cam[:3, 3]) @ v.T_world_cam[:3, :3]
             z = cam[:, 2]
             front = z > 0.1
             if not front.any():
@@ -339,8 +343,9 @@ class _Carver:
             d = np.zeros(len(zf), np.float32)
             d[inside] = depth[r[inside], u[inside]]
             through = (d > 0) & (d > zf + cfg.carve_margin_m + cfg.range_margin * zf)
-            idx = np.flatnonzero(front)
-            count[idx[through]] += 1
+            count[active[np.flatnonzero(front)[through]]] += 1
+            if stop_at is not None:
+                active = active[count[active] < stop_at]
         return count
 
 

@@ -133,6 +133,7 @@ class GrowthResult:
         skipped: slots considered and not grown, with the reason (slot -> reason).
         failed: slots the generator could not make a mesh of (slot -> error).
         refitted: every slot refitted.
+        generated: meshes the generator made (kept or not: the cost of the timings).
         timings: seconds per step (generate, write, index, refit) and in all (not in the
             report: it holds no wall-clock time).
     """
@@ -142,6 +143,7 @@ class GrowthResult:
     skipped: dict[int, str] = field(default_factory=dict)
     failed: dict[int, str] = field(default_factory=dict)
     refitted: list[int] = field(default_factory=list)
+    generated: int = 0
     timings: dict[str, float] = field(default_factory=dict)
 
     def finish_timings(self) -> dict[str, float]:
@@ -153,7 +155,7 @@ class GrowthResult:
                 "matched_grown": {str(k): v for k, v in sorted(self.matched_grown.items())},
                 "skipped": {str(k): v for k, v in sorted(self.skipped.items())},
                 "failed": {str(k): v for k, v in sorted(self.failed.items())},
-                "refitted": sorted(self.refitted)}
+                "refitted": sorted(self.refitted), "generated": self.generated}
 
 
 @dataclass
@@ -213,7 +215,13 @@ class GrowthStage:
         perception = mapper.perception
         request = GrowthRequest(mapper.slots, list(kept), float(perception.floor_z or 0.0), perception.walls(),
                                 perception.exclusive, dict(mapper.context.run))
-        result = cls.build(mapper.config, mapper.library, mapper.fitting, mapper.context).grow(request)
+        stage = cls.build(mapper.config, mapper.library, mapper.fitting, mapper.context)
+        result = stage.grow(request)
+        if result.assets:  # an asset reconciliation does not keep maps nothing: out again
+            t = time.perf_counter()
+            after = mapper.reconciliation.run(mapper.fitting.candidates(), scene_points(mapper.slots)[0])
+            stage.prune(result, {c.asset.asset_id for c in after}, mapper.reconciliation.result.dropped)
+            result.timings["total"] += time.perf_counter() - t
         timings.update(result.finish_timings())
         return result
 
@@ -253,7 +261,7 @@ class GrowthStage:
             if len(result.assets) >= cfg.max_assets:
                 result.skipped[main] = f"the run grew {cfg.max_assets} assets already (max_assets)"
                 continue
-            if grown_here:
+            if self._could_match(group, slots, grown_here):
                 t = time.perf_counter()
                 match = self._refit(group, slots, request, result)
                 timings["refit"] += time.perf_counter() - t
@@ -268,6 +276,7 @@ class GrowthStage:
                 obs = build_observation(states, self.volume, request.floor_z, request.walls, label, cfg.max_views,
                                         cfg.image_views if self.generator.needs_images else 0, self.frame_reader)
                 generated = self.generator.generate(obs)
+                result.generated += 1
             except GenerationError as e:
                 result.failed[main] = str(e)
                 log.warning("slot %d: no asset made: %s", main, e)
@@ -282,10 +291,18 @@ class GrowthStage:
             t = time.perf_counter()
             self._index(written.asset_id)
             timings["index"] += time.perf_counter() - t
-            grown_here.append(written.asset_id)
             t = time.perf_counter()
             match = self._refit(group, slots, request, result, asset_id=written.asset_id)
             timings["refit"] += time.perf_counter() - t
+            if match is None:  # the usual fit did not take it: no asset that maps nothing
+                t = time.perf_counter()
+                self.library.remove_asset_folder(written.asset_id, FOLDER)
+                self._index(None)
+                timings["index"] += time.perf_counter() - t
+                result.failed[main] = f"the refit did not choose its asset {written.asset_id} (removed again)"
+                log.warning("slot %d: %s", main, result.failed[main])
+                continue
+            grown_here.append(written.asset_id)
             mesh = written.mesh
             result.assets.append(GrownAsset(
                 written.asset_id, category, fine, main, tuple(group), generated.generator, obs.n_points,
@@ -298,6 +315,28 @@ class GrowthStage:
         timings["total"] = time.perf_counter() - t_start
         result.timings = timings
         return result
+
+    def prune(self, result: GrowthResult, used: set[str], dropped: dict) -> None:
+        """Take the grown assets no kept candidate uses out of the library, the index and
+        the slots' candidates (their reason goes into ``result.failed``)."""
+        from assetmap.growth.writer import FOLDER
+
+        gone = [a for a in result.assets if a.asset_id not in used]
+        if not gone:
+            return
+        for a in gone:
+            why = sorted({str(dropped[c.cand_id]) for c in self.fitting.candidates()
+                          if c.asset.asset_id == a.asset_id and c.cand_id in dropped})
+            result.failed[a.slot_id] = (f"its asset {a.asset_id} was not kept by reconciliation "
+                                        f"({'; '.join(why) or 'no candidate'}); removed again")
+            log.warning("slot %d: %s", a.slot_id, result.failed[a.slot_id])
+            for fit in self.fitting.fits.values():
+                fit.candidates = [c for c in fit.candidates if c.asset.asset_id != a.asset_id]
+            self.library.remove_asset_folder(a.asset_id, FOLDER)
+        result.assets = [a for a in result.assets if a.asset_id in used]
+        result.matched_grown = {k: v for k, v in result.matched_grown.items() if v in used}
+        self._index(None)
+        self.fitting.retrieval.retriever.index.save(self.library.root)
 
     # --- decisions ----------------------------------------------------------------------
 
@@ -376,16 +415,31 @@ class GrowthStage:
         cache = ColliderCache(self.library.root / ".collision", self.decomposition)
         cache.put(written.asset_id, self.library.mesh(written.asset_id), written.parts, "observed-boxes")
 
-    def _index(self, asset_id: str) -> None:
-        """Add the new asset's views to the retrieval index (nothing else is embedded)."""
+    def _index(self, asset_id: str | None) -> None:
+        """Bring the retrieval index up to date with the library: the new asset's views
+        added (nothing else is embedded), or (None) a removed asset's rows dropped."""
         retrieval = self.fitting.retrieval
         retriever = retrieval.retriever
         update = retriever.index.refresh(self.library, retriever.embedder)
-        if update.embedded != [asset_id]:
-            log.warning("index refresh embedded %s (expected only %s)", update.embedded, asset_id)
+        if update.embedded != ([asset_id] if asset_id else []):
+            log.warning("index refresh embedded %s (expected %s)", update.embedded, asset_id)
         retriever.index = update.index
         # A new retrieval stage over the same retriever: it learns the new asset's category.
         self.fitting.retrieval = dataclasses.replace(retrieval)
+
+    def _could_match(self, group: list[int], slots: dict, grown: list[str], tolerance: float = 0.3) -> bool:
+        """Whether an asset grown earlier in the run is of the group's size (sorted
+        footprint sides and height within ``tolerance``): only then is the group refitted
+        before growing."""
+        pts = np.vstack([slots[s].points() for s in group])
+        ext = np.ptp(pts, axis=0)
+        mine = np.array([*sorted(ext[:2]), ext[2]])
+        for aid in grown:
+            e = np.asarray(self.library[aid].extents, float)
+            theirs = np.array([*sorted(e[:2]), e[2]])
+            if np.all(np.abs(mine - theirs) <= tolerance * np.maximum(theirs, 0.1)):
+                return True
+        return False
 
     def _refit(self, group: list[int], slots: dict, request: GrowthRequest, result: GrowthResult,
                asset_id: str | None = None):
