@@ -1,4 +1,4 @@
-"""End to end on the three synthetic scenes (default seeds): the map finds the objects.
+"""End to end on the synthetic scenes (default seeds): the map finds the objects.
 
 Synthesise -> map with the embedded default (every second frame, ground-truth poses:
 a localised robot, as the seed paper assumes) -> evaluate. Recall and
@@ -42,3 +42,24 @@ def test_map_finds_the_objects(scene, library, synth_sequence, tmp_path):
     for obj in result.scene.objects:
         bottom = obj.box.center[2] - obj.box.size[2] / 2
         assert -0.03 < bottom < 1.2, f"{obj.label} {obj.object_id}: bottom at {bottom:.2f} m"
+
+
+# Issue 10's first bar on the unseen split: furniture that is not in the library (held-out
+# families and sizes, third-party CAD models), rooms never tuned on. Measured on seed 0
+# (benchmarks/accuracy.py --split unseen, docs/benchmark-splits.md): strict F1 0.94 /
+# 0.77 / 0.62 and mIOU 0.76 / 0.58 / 0.59 (office, lounge, suite).
+UNSEEN_FIRST_BAR = {"strict_f1": 0.5, "miou": 0.4}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scene", ["unseen_office", "unseen_lounge", "unseen_suite"])
+def test_unseen_furniture_is_mapped(scene, library, synth_sequence, tmp_path):
+    from assetmap.assets.shared_furniture import find_furniture_dir
+
+    if find_furniture_dir() is None:
+        pytest.skip("the shared furniture models (../shared/data/furniture) are not here")
+    seq = synth_sequence(scene, seed=0)
+    result = run_sequence(FolderSource(seq, stride=2, poses="ground_truth"), library, MapperConfig(), tmp_path)
+    ev, _, _ = evaluate_map(result.scene, seq)
+    assert ev.f1_strict >= UNSEEN_FIRST_BAR["strict_f1"], f"{scene}: strict F1 {ev.f1_strict:.2f}"
+    assert ev.miou >= UNSEEN_FIRST_BAR["miou"], f"{scene}: mIOU {ev.miou:.2f}"

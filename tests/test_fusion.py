@@ -186,3 +186,17 @@ def test_evidence_rejects_an_asset_where_the_sensor_saw_through(volume, tmp_path
     strict = EvidenceCheck(EvidenceConfig(min_coverage=0.2), volume, ModelCache(lib, RegistrationConfig()))
     assert strict(candidate(2, (2.5, -1.2), coverage=0.05)).kind is DropKind.UNSUPPORTED
     assert check(candidate(3, (2.5, -1.2), coverage=0.05)) is None  # support is not tested by default
+
+
+def test_incremental_segmentation_finds_the_same_slots(frames):
+    """Re-segmenting only where the volume changed gives the slots a full pass gives."""
+    results = []
+    for incremental in (False, True):
+        vol = WorldVolume(VolumeConfig())
+        perception = VolumePerception(VolumeSegmenterConfig(every_n_frames=3, incremental=incremental), vol)
+        for f in frames:
+            vol.integrate(f, 5.0)
+            perception.add(f)
+        perception.flush()
+        results.append(sorted(tuple(s.keys.tolist()) for s in perception.slots.values()))
+    assert results[0] == results[1] and len(results[0]) >= 3

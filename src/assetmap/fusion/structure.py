@@ -183,6 +183,15 @@ class FusedStructure:
             tilt = np.zeros(2)  # not a floor plane: keep it level
         self.floor_z, self.floor_tilt, self.floor_centre = height, tilt, centre
 
+    def signature(self) -> tuple:
+        """What segmentation depends on, coarsely: the floor (2 cm) and the wall planes
+        (about 2 degrees, 3 cm). A wall growing along its own plane keeps it (the new
+        stretch lies where new surface was fused)."""
+        floor = None if self.floor_z is None else (round(self.floor_z / 0.02), *np.round(self.floor_tilt / 0.003).tolist())
+        planes = sorted((round(float(np.arctan2(w.normal[1], w.normal[0])) / 0.035), round(w.offset / 0.03))
+                        for w in self.walls)
+        return floor, tuple(planes)
+
     def height(self, points: np.ndarray) -> np.ndarray:
         """(N,) height of (N, 3) world points above the (tilted) floor plane."""
         floor = self.floor_z if self.floor_z is not None else 0.0

@@ -236,11 +236,16 @@ class WorldVolume:
         self._occupied_blocks = np.concatenate([self._occupied_blocks[keep], occupied_blocks])
         return changed
 
-    def occupied_points(self) -> np.ndarray:
+    def occupied_points(self, blocks: np.ndarray | None = None) -> np.ndarray:
         """(M, 3) float64 world positions of the voxels on or just behind a surface (the
         TSDF's shell: it connects the parts of thin furniture that surface voxels alone
-        leave apart)."""
-        return unpack_keys(self.occupied) * self.config.voxel_m
+        leave apart); only those in ``blocks`` (packed block keys) when given."""
+        keys = self.occupied if blocks is None else self.occupied[np.isin(self._occupied_blocks, blocks)]
+        return unpack_keys(keys) * self.config.voxel_m
+
+    def blocks_of(self, voxel_keys: np.ndarray) -> np.ndarray:
+        """Sorted unique packed block keys holding the given packed voxel keys."""
+        return np.unique(pack_keys(np.floor_divide(unpack_keys(voxel_keys), self.config.block_resolution)))
 
     def _extract(self, packed_blocks: np.ndarray, min_weight: int | None = None,
                  interior: bool = False) -> tuple[SurfaceVoxels, np.ndarray, np.ndarray]:

@@ -47,6 +47,8 @@ class VolumeSegmenterConfig:
 
     every_n_frames: int = 5
     """Frames between updates of the structure and the slots."""
+    incremental: bool = False
+    """Segment again only where the volume changed (and the slots reaching into it)."""
     shell_link_voxels: float = 2.0
     """Occupied voxels within this many voxels of object surface connect it."""
     min_voxels: int = 40

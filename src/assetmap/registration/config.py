@@ -48,6 +48,9 @@ class RegistrationConfig:
     """Last ICP iterations that use the exact k-d tree (earlier ones: the asset's lookup table)."""
     refine_top: int = 2
     """Starts refined with the full ICP after the coarse pass."""
+    retrieval_weight: float = 0.0
+    """Exponent of the candidate's retrieval similarity (relative to the slot's best) in
+    its ranking score (0: the fit alone ranks)."""
     prefilter_keep: int = 4
     """Of a slot's retrieved candidates, only this many (the best after their coarse
     stage) get the fine stage (0: all)."""
@@ -66,7 +69,7 @@ class RegistrationConfig:
     """Fit a per-axis scale of the chosen candidate to the observation (kept if it scores better)."""
     scale_range: tuple[float, float] = (0.75, 1.33)
     """Bounds of each fitted axis scale."""
-    scale_prior: float = 0.1
+    scale_prior: float = 0.03
     """Pull of the fitted scales toward 1 (0: none)."""
     scale_rounds: int = 3
     """Scale updates, each followed by a short pose ICP."""

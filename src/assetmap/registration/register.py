@@ -482,13 +482,17 @@ def _fit_scale(slot: SlotCloud, model: AssetModel, reg: Registration, config: Re
     # says how much bigger it is; the pairs below refine it both ways.
     R = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
     q = (slot.dense - t) @ R
-    q_lo, q_hi = np.percentile(q, 1, axis=0), np.percentile(q, 99, axis=0)
+    q_lo, q_hi = np.percentile(q, 0.5, axis=0), np.percentile(q, 99.5, axis=0)
     m_lo, m_hi = model.points.min(axis=0), model.points.max(axis=0)
     scale = np.ones(3)
+    lateral = _seen_across(slot, R)
     for a in range(2):
         span = m_hi[a] - m_lo[a]
         if span > 0.05:
-            scale[a] = np.clip(max(1.0, (q_hi[a] - q_lo[a]) / span), lo, hi)
+            ratio = (q_hi[a] - q_lo[a]) / span
+            # Narrower than the asset only counts along an axis some camera saw across
+            # (its full width in view); a partial view says nothing about what it missed.
+            scale[a] = np.clip(ratio if lateral[a] else max(1.0, ratio), lo, hi)
     if m_hi[2] > 0.05 and q_hi[2] > 0.5 * m_hi[2]:
         scale[2] = np.clip(q_hi[2] / m_hi[2], lo, hi)
     yaw, t = _icp(slot.points, model, yaw, t, scale, [2 * config.icp_distance_m] * 4, config.fit_z, slot, config)
@@ -537,6 +541,19 @@ def _fit_scale(slot: SlotCloud, model: AssetModel, reg: Registration, config: Re
     T = yaw_transform(yaw, t)
     out = Registration(aid, T, scale, fit, rmse, _coverage(slot, model, T, scale, config))
     return registration_score(out, config), out
+
+
+def _seen_across(slot: SlotCloud, R: np.ndarray) -> np.ndarray:
+    """(2,) bool: whether some camera looked across the asset's x (y) axis (within 60 deg
+    of perpendicular to it), so that the slot's extent along it is the object's."""
+    out = np.zeros(2, bool)
+    if len(slot.cams) == 0:
+        return out
+    d = slot.centroid[:2] - slot.cams[:, :2, 3]
+    d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)
+    for a in range(2):
+        out[a] = bool(np.any(np.abs(d @ R[:2, a]) < 0.5))
+    return out
 
 
 def _visible(slot: SlotCloud, model: AssetModel, T_world_asset: np.ndarray, scale: float,

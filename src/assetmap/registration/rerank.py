@@ -79,11 +79,15 @@ def rank_candidates(slot: Slot, matches: list[AssetMatch], library, config: Regi
     coarse = [(register_coarse(cloud, cache.get(m.asset_id), config), m) for m in matches]
     if config.prefilter_keep > 0:
         coarse = sorted(coarse, key=lambda c: (-c[0].score, c[1].rank))[: config.prefilter_keep]
+    best_similarity = max((m.score for m in matches), default=1.0)
     scored = []
     for fit, m in coarse:
         reg = register_finish(cloud, cache.get(m.asset_id), fit, config, m.asset_id)
         if is_accepted(reg, config):
             score = registration_score(reg, config) * (evidence.penalty(reg) if evidence is not None else 1.0)
+            if config.retrieval_weight > 0 and best_similarity > 0:
+                # The embedding compares whole shapes; the fit, only where points are.
+                score *= max(m.score / best_similarity, 0.0) ** config.retrieval_weight
             scored.append((score, m.rank, reg))
         else:
             log.debug("slot %s: %s rejected (fitness %.2f)", slot.slot_id, m.asset_id, reg.fitness)

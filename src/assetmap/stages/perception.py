@@ -215,28 +215,61 @@ class VolumePerception:
         return self.flush()
 
     def flush(self) -> PerceptionUpdate:
-        """Bring the structure and the slots up to date with everything integrated."""
+        """Bring the structure and the slots up to date with everything integrated.
+
+        Only the region that changed is segmented again: the blocks fused since the last
+        update, their neighbours, and the slots reaching into them (and so on, until no
+        other slot shares their blocks); the other slots stay as they are. When the floor
+        or the walls moved, everything is segmented again.
+        """
         t0 = time.perf_counter()
         vol = self.volume
-        if not vol.update_surface():
+        changed_blocks = vol.update_surface()
+        if not changed_blocks:
             return _NOTHING
         cams = np.array([k.T_world_cam[:3, 3] for k in vol.keyframes]).reshape(-1, 3)
+        before = self.structure.signature()
         self.structure.update(vol.surface, cams, seed=self._frames)
-        components = segment_surface(vol.surface, vol.occupied_points(), self.structure, vol.config.voxel_m,
-                                     self.config)
+        keep: dict[int, SlotState] = {}
+        if self.config.incremental and self.slots and self.structure.signature() == before:
+            blocks, keep = self._region(np.array(sorted(changed_blocks), np.int64))
+            surface = vol.surface.select(np.isin(vol.surface.blocks, blocks))
+            occupied = vol.occupied_points(blocks)
+        else:
+            surface, occupied = vol.surface, vol.occupied_points()
+        components = segment_surface(surface, occupied, self.structure, vol.config.voxel_m, self.config)
         t1 = time.perf_counter()
-        changed = self._match(components)
+        changed = self._match(components, keep)
         return PerceptionUpdate(len(components), len(components), frozenset(changed), t1 - t0,
                                 time.perf_counter() - t1)
 
-    def _match(self, components: list[Component]) -> set[int]:
-        """Give each component the id of the slot it overlaps most (else a new one)."""
+    def _region(self, changed_blocks: np.ndarray) -> tuple[np.ndarray, dict[int, SlotState]]:
+        """The blocks to segment again (the changed ones grown by one block, plus every
+        block of a slot that reaches into them, closed over slots sharing blocks) and the
+        slots that stay untouched."""
+        vol = self.volume
+        region = _grow_blocks(changed_blocks)
+        slot_blocks = {sid: vol.blocks_of(s.keys) for sid, s in self.slots.items()}
+        touched: set[int] = set()
+        while True:
+            new = {sid for sid, b in slot_blocks.items()
+                   if sid not in touched and np.isin(b, region, assume_unique=True).any()}
+            if not new:
+                break
+            touched |= new
+            region = np.union1d(region, np.concatenate([slot_blocks[sid] for sid in new]))
+        return region, {sid: s for sid, s in self.slots.items() if sid not in touched}
+
+    def _match(self, components: list[Component], keep: dict[int, SlotState]) -> set[int]:
+        """Give each component the id of the (re-segmented) slot it overlaps most, else a
+        new one; the ``keep`` slots stay as they are."""
         keys = [np.sort(c.surface.keys) for c in components]
         pairs = []
-        if self.slots:
-            ids = sorted(self.slots)
-            all_keys = np.concatenate([self.slots[i].keys for i in ids])
-            owner = np.repeat(ids, [self.slots[i].n_points for i in ids])
+        previous = {sid: s for sid, s in self.slots.items() if sid not in keep}
+        if previous:
+            ids = sorted(previous)
+            all_keys = np.concatenate([previous[i].keys for i in ids])
+            owner = np.repeat(ids, [previous[i].n_points for i in ids])
             order = np.argsort(all_keys, kind="stable")
             all_keys, owner = all_keys[order], owner[order]
             for ci, k in enumerate(keys):
@@ -244,7 +277,7 @@ class VolumePerception:
                 hit = all_keys[j] == k
                 sids, counts = np.unique(owner[j[hit]], return_counts=True)
                 for sid, n in zip(sids.tolist(), counts.tolist(), strict=True):
-                    if n >= self.config.min_overlap * min(len(k), self.slots[sid].n_points):
+                    if n >= self.config.min_overlap * min(len(k), previous[sid].n_points):
                         pairs.append((-n, ci, sid))
         pairs.sort()
         assigned: dict[int, int] = {}
@@ -253,12 +286,12 @@ class VolumePerception:
             if ci not in assigned and sid not in used:
                 assigned[ci] = sid
                 used.add(sid)
-        slots, doors, changed = {}, set(), set()
+        slots, doors, changed = dict(keep), self.doors & set(keep), set()
         for ci, comp in enumerate(components):
             sid = assigned.get(ci)
             if sid is None:
                 sid, self._next_id = self._next_id, self._next_id + 1
-            old = self.slots.get(sid)
+            old = previous.get(sid)
             if old is not None and np.array_equal(old.keys, keys[ci]):
                 slots[sid] = old
             else:
@@ -266,7 +299,7 @@ class VolumePerception:
                 changed.add(sid)
             if comp.kind == "door":
                 doors.add(sid)
-        self.slots, self.doors = slots, doors
+        self.slots, self.doors = dict(sorted(slots.items())), doors
         return changed
 
     def _slot(self, sid: int, comp: Component, keys: np.ndarray, version: int) -> SlotState:
@@ -293,3 +326,12 @@ class VolumePerception:
         self.slots, self._next_id = slots_from_arrays(arrays, state["labels"])
         self.doors = set(state["doors"])
         self._frames = int(state["frames"])
+
+
+def _grow_blocks(blocks: np.ndarray) -> np.ndarray:
+    """Sorted unique packed block keys of ``blocks`` and their 26 neighbours."""
+    from assetmap.geometry.voxels import pack_keys, unpack_keys
+
+    ijk = unpack_keys(blocks)
+    offsets = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)], np.int64)
+    return np.unique(pack_keys((ijk[:, None, :] + offsets[None]).reshape(-1, 3)))
