@@ -4,8 +4,10 @@ For every scene and seed: synthesise the sequence (cached), map it with the embe
 default, evaluate against ground truth; then mean +- std over seeds per scene. The main
 rows use the ground-truth camera poses (a localised robot, as the seed paper assumes);
 the "odometry drift" rows map the same frames with the drifting odometry the synthetic
-sensor records. Ablations (without retrieval re-ranking, without reconciliation, without
-settling, with the ground-truth segmentation oracle) run on --ablation-scenes.
+sensor records, and the "refined" rows map that odometry refined against the map as it
+is built (``assetmap run --poses refined``, docs/localization.md). Ablations (without
+retrieval re-ranking, without reconciliation, without settling, with the ground-truth
+segmentation oracle) run on --ablation-scenes.
 
     .venv/bin/python benchmarks/accuracy.py [--split in_library|unseen|both]
         [--scenes small_office hallway lounge] [--seeds 0 1 2] [--stride 1]
@@ -57,6 +59,8 @@ def variant_config(name: str) -> MapperConfig:
         cfg.settle = None
     elif name == "oracle segmenter":
         cfg.segmenter.backend = "oracle"
+    elif name == "refined":
+        cfg.localization.enabled = True
     elif name not in ("full", "odometry drift"):
         raise ValueError(f"unknown variant {name!r}")
     return cfg
@@ -77,7 +81,7 @@ def run_one(library: AssetLibrary, seq: Path, variant: str, stride: int) -> tupl
     cfg = variant_config(variant)
     out = CACHE / "runs" / variant.replace(" ", "_") / f"{seq.name}_s{stride}"
     t = time.perf_counter()
-    poses = "recorded" if variant == "odometry drift" else "ground_truth"
+    poses = "recorded" if variant in ("odometry drift", "refined") else "ground_truth"
     result = run_sequence(FolderSource(seq, stride=stride, poses=poses), library, cfg, out)
     wall = time.perf_counter() - t
     physics = result.scene.metadata.get("settling") or None
@@ -138,7 +142,7 @@ def main() -> None:
 
     runs: dict[str, dict[str, list]] = {}
     infos: dict[str, dict[str, list]] = {}
-    plan = [(s, v) for v in ("full", "odometry drift") for s in args.scenes]
+    plan = [(s, v) for v in ("full", "odometry drift", "refined") for s in args.scenes]
     plan += [(s, v) for s in args.ablation_scenes
              for v in ("no re-ranking", "no reconciliation", "no settling", "oracle segmenter")]
     items = [(scene, seed, variant) for scene, variant in plan for seed in args.seeds]

@@ -21,7 +21,7 @@ class GateConfig:
     is counted as "no map in view" (else "poor fit") when it does not fit."""
     min_inliers: int = 250
     """Points that must match the map within ``inlier_m`` ..."""
-    min_fitness: float = 0.15
+    min_fitness: float = 0.25
     """... and the share of the frame's points they are."""
     max_rmse_m: float = 0.03
     """Root mean square residual of the inliers, metres."""

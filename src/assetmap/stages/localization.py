@@ -160,11 +160,11 @@ class LocalizationStage:
         model = surface_model(self.fusion.volume, frame, T_pred, cfg, self.max_range_m)
         planes = self._landmarks(structure, frame.index)
         res = align(pts, model, planes, var, cfg)
+        if res.constrained == 0 and len(model):
+            return res, "degenerate"
         if res.inliers + res.wall_points < gate.min_inliers:
             covered = len(model) >= gate.min_model_coverage * len(pts)
             return res, "poor fit" if covered else "no map in view"
-        if res.constrained == 0:
-            return res, "degenerate"
         if res.fitness < gate.min_fitness or res.rmse_m > gate.max_rmse_m:
             return res, "poor fit"
         if self._contradicts_map(pts, res.T_world_cam):
