@@ -194,7 +194,8 @@ class WorldVolume:
         depth = frame.depth_m[::s, ::s]
         depth_mm = np.where(depth < max_depth_m, np.round(depth * 1000.0), 0).astype(np.uint16)
         rgb = np.ascontiguousarray(frame.rgb[::s, ::s])
-        intr = o3c.Tensor(np.array([[K.fx / s, 0, K.cx / s], [0, K.fy / s, K.cy / s], [0, 0, 1]]), o3c.float64)
+        K_strided = np.array([[K.fx / s, 0, K.cx / s], [0, K.fy / s, K.cy / s], [0, 0, 1]])
+        intr = o3c.Tensor(_integration_intrinsics(K_strided), o3c.float64)
         extr = o3c.Tensor(np.linalg.inv(frame.T_world_cam), o3c.float64)
         d_img, c_img = o3d.t.geometry.Image(o3c.Tensor(depth_mm)), o3d.t.geometry.Image(o3c.Tensor(rgb))
         blocks = self._grid.compute_unique_block_coordinates(d_img, intr, extr, 1000.0, max_depth_m,
@@ -202,7 +203,7 @@ class WorldVolume:
         self._grid.integrate(blocks, d_img, c_img, intr, intr, extr, 1000.0, max_depth_m, c.trunc_voxels)
         self.dirty.update(pack_keys(blocks.numpy()).tolist())
         self.frames_integrated += 1
-        self._maybe_keyframe(frame, depth, intr.numpy())
+        self._maybe_keyframe(frame, depth, K_strided)
 
     def _maybe_keyframe(self, frame: Frame, depth_strided: np.ndarray, K_strided: np.ndarray) -> None:
         c = self.config
@@ -453,7 +454,7 @@ class WorldVolume:
             depth = kf.depth_m.astype(np.float32)
             depth_mm = np.where(depth < max_depth_m, np.round(depth * 1000.0), 0).astype(np.uint16)
             rgb = kf.rgb if kf.rgb is not None else np.full((*depth.shape, 3), 128, np.uint8)
-            intr = o3c.Tensor(np.asarray(kf.K, np.float64), o3c.float64)
+            intr = o3c.Tensor(_integration_intrinsics(kf.K), o3c.float64)
             extr = o3c.Tensor(np.linalg.inv(T), o3c.float64)
             d_img = o3d.t.geometry.Image(o3c.Tensor(depth_mm))
             c_img = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(rgb)))
@@ -465,3 +466,15 @@ class WorldVolume:
         self.surface = SurfaceVoxels.empty()
         self.occupied = np.zeros(0, np.int64)
         self._occupied_blocks = np.zeros(0, np.int64)
+
+
+def _integration_intrinsics(K: np.ndarray) -> np.ndarray:
+    """The (3, 3) intrinsics to hand Open3D's TSDF integration for an image with
+    intrinsics ``K``: it reads the depth at ``int(u)`` of a voxel's projection ``u``
+    (truncation, not rounding), so without half a pixel added to the principal point the
+    fused surface lies half a pixel off its rays (measured on a plane slanted 39 degrees at
+    2 m: 1.0 / 2.4 / 4.6 mm too near at strides 1 / 2 / 4, 0.04 mm with the shift)."""
+    K = np.array(K, np.float64)
+    K[0, 2] += 0.5
+    K[1, 2] += 0.5
+    return K
