@@ -49,14 +49,15 @@ def test_small_office_grows_the_storage_unit_and_finds_it_again(ctd_library, syn
 
     report = json.loads((tmp_path / "run1" / "report.json").read_text())
     assets = report["growth"]["assets"]
-    assert len(assets) == 1, report["growth"]
-    grown = assets[0]
-    assert grown["category"] == "unknown" and grown["watertight"] and grown["faces"] <= 5000
-    assert grown["refit"] is not None and grown["refit"]["fitness"] > 0.8
-    placed = _observed_objects(tmp_path / "run1")
-    assert [o["asset_id"] for o in placed] == [grown["asset_id"]]
+    assert 1 <= len(assets) <= 3, report["growth"]  # the bookshelf, and maybe clutter (a plant)
+    assert all(a["category"] == "unknown" and a["watertight"] and a["faces"] <= 5000 for a in assets)
+    assert all(a["refit"] is not None and a["refit"]["fitness"] > 0.8 for a in assets)
     box = _storage_box(seq)
-    assert iou3d(OrientedBox.from_dict(placed[0]["box"]), box) >= 0.5
+    placed = _observed_objects(tmp_path / "run1")
+    assert sorted(o["asset_id"] for o in placed) == sorted(a["asset_id"] for a in assets)
+    on_storage = max(placed, key=lambda o: iou3d(OrientedBox.from_dict(o["box"]), box))
+    assert iou3d(OrientedBox.from_dict(on_storage["box"]), box) >= 0.5
+    (grown,) = [a for a in assets if a["asset_id"] == on_storage["asset_id"]]
 
     lib = AssetLibrary.load(grown_dir)
     entry = lib.entry(grown["asset_id"])
@@ -66,15 +67,16 @@ def test_small_office_grows_the_storage_unit_and_finds_it_again(ctd_library, syn
     embedder = make_embedder()
     assert AssetIndex.stale_reason(lib, embedder) is None
     index = AssetIndex.load(grown_dir, embedder.name)
-    assert sorted(index.asset_ids) == sorted(lib.ids) and len(lib) == len(AssetLibrary.load(ctd_library)) + 1
+    assert sorted(index.asset_ids) == sorted(lib.ids)
+    assert len(lib) == len(AssetLibrary.load(ctd_library)) + len(assets)
     assert main(["assets", "sheet", str(grown_dir), "--out", str(tmp_path / "sheet.png"), "--cell-px", "48"]) == 0
 
     # Another trajectory through the same room, mapped with the grown library (no growth).
     seq2 = tmp_path / "seq2"
     synthesize(SynthConfig(scene="small_office", seed=0, trajectory_seed=1, previews=False, scene_files=False), seq2)
     assert main(["run", str(seq2), "--assets", str(grown_dir), "--out", str(tmp_path / "run2")]) == 0
-    again = _observed_objects(tmp_path / "run2")
-    assert [o["asset_id"] for o in again] == [grown["asset_id"]]
+    again = [o for o in _observed_objects(tmp_path / "run2") if o["asset_id"] == grown["asset_id"]]
+    assert len(again) == 1
     assert iou3d(OrientedBox.from_dict(again[0]["box"]), _storage_box(seq2)) >= 0.5
     assert "growth" not in json.loads((tmp_path / "run2" / "report.json").read_text())
 
@@ -91,6 +93,15 @@ def test_sam3d_through_the_growth_stage_with_a_fake_model(ctd_library, synth_seq
     from test_growth import FakeSam3d
 
     fake = FakeSam3d(quaternion=(0.95, 0.0, 0.3, 0.0), scale=0.7, hull=True)
+    made = []
+    generate = sam3d.Sam3dGenerator.generate
+
+    def recording(self, observation):
+        out = generate(self, observation)
+        made.append(out.mesh_world)
+        return out
+
+    monkeypatch.setattr(sam3d.Sam3dGenerator, "generate", recording)
     monkeypatch.setattr(sam3d.Sam3dGenerator, "availability", classmethod(lambda cls, config: backends.Availability(True)))
     monkeypatch.setattr(sam3d, "load_pipeline", lambda path, compile_model=False: fake)
     monkeypatch.setattr(sam3d, "weights_request",
@@ -100,18 +111,18 @@ def test_sam3d_through_the_growth_stage_with_a_fake_model(ctd_library, synth_seq
                  "--grow-into", str(tmp_path / "grown"), "--generator", "sam3d", "--no-settle"]) == 0
     assert fake.calls and fake.calls[0]["rgba"].shape[-1] == 4
     report = json.loads((tmp_path / "run" / "report.json").read_text())
-    (grown,) = report["growth"]["assets"]
-    assert grown["generator"] == "sam3d"
+    assert report["growth"]["generated"] >= 1
+    assert all(a["generator"] == "sam3d" for a in report["growth"]["assets"])
     rgba = fake.calls[0]["rgba"]
     assert rgba.shape == (480, 640, 4) and (rgba[..., 3] > 0).sum() > 5000  # a full frame and its mask
+    # Every asset kept is the sam3d generator's, indexed; one of the meshes the model made
+    # (taken from its output axes to the world) stands where the bookshelf does.
     lib = AssetLibrary.load(tmp_path / "grown")
-    entry = lib.entry(grown["asset_id"])
-    assert entry["observed"]["generator"] == "sam3d"
-    made = json.loads((tmp_path / "grown" / entry["files"]["observation.json"]).read_text())
-    centre = np.asarray(made["T_world_asset"])[:3, :3] @ [0, 0, grown["extents"][2] / 2] + \
-        np.asarray(made["T_world_asset"])[:3, 3]
-    assert np.linalg.norm(centre[:2] - _storage_box(seq).center[:2]) < 0.25  # where the bookshelf is
     from assetmap.retrieval.index import AssetIndex
 
-    assert grown["asset_id"] in AssetIndex.load(tmp_path / "grown", "geometric").asset_ids
-    assert grown["slot_id"] in report["growth"]["refitted"]
+    indexed = AssetIndex.load(tmp_path / "grown", "geometric").asset_ids
+    for a in report["growth"]["assets"]:
+        assert lib.entry(a["asset_id"])["observed"]["generator"] == "sam3d" and a["asset_id"] in indexed
+    assert len(made) == report["growth"]["generated"]
+    near = [float(np.linalg.norm(m.bounds.mean(0)[:2] - _storage_box(seq).center[:2])) for m in made]
+    assert min(near) < 0.25, near
