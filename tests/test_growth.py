@@ -465,3 +465,11 @@ def test_a_grown_asset_can_be_taken_out_again(tmp_path):
     assert not (lib.root / FOLDER / drop.asset_id).exists() and (lib.root / FOLDER / keep.asset_id).is_dir()
     with pytest.raises(ValueError, match="not a folder asset"):
         build_library(tmp_path / "p", categories=["door"]).remove_asset_folder("door_00", FOLDER)
+
+
+def test_info_lists_the_generators(capsys):
+    from assetmap.cli import main
+
+    assert main(["info"]) == 0
+    err = capsys.readouterr().err
+    assert "observed (default)" in err and "sam3d" in err

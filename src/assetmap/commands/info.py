@@ -56,7 +56,8 @@ def backend_table():
 
 
 def _default(cfg, stage: str) -> str:
-    return {"segmenter": cfg.segmenter.backend, "embedder": cfg.retrieval.embedder, "physics": cfg.physics}[stage]
+    return {"segmenter": cfg.segmenter.backend, "embedder": cfg.retrieval.embedder, "physics": cfg.physics,
+            "generator": cfg.growth.generator}[stage]
 
 
 def _version(module: str, dist: str) -> str:
