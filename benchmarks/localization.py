@@ -9,13 +9,15 @@ drifted poses.
    ground truth with TUM's ATE RMSE (rigid alignment) and RPE (one mapped frame apart),
    plus the position error of the last frame without alignment. The refinement's own
    seconds per frame are read from the stage (loop closures and re-fusion included).
+   ``--reuse-accuracy`` scores the "refined" runs of benchmarks/accuracy.py instead (the
+   same mapping, settling aside).
 2. The TUM RGB-D cabinet (``../shared/data/tum_fr3_cabinet``) with its ground-truth
    poses replaced by drifted ones (the synthetic drift model applied to them), mapped
    with the poses as they are (ground truth), drifted, and drifted then refined: the
    cabinet's 3D IoU with its annotated box, and the ATE of each trajectory.
 
     .venv/bin/python benchmarks/localization.py [--scenes hallway lounge small_office]
-        [--seeds 0 1] [--stride 2] [--no-cabinet] [--drift-seeds 0 1 2]
+        [--seeds 0 1] [--stride 2] [--no-cabinet] [--drift-seeds 0 1 2] [--reuse-accuracy]
 
 Writes benchmarks/results/localization.json and localization.md; sequences and runs are
 cached in benchmarks/.cache/ (shared with benchmarks/accuracy.py). The load average of
@@ -64,38 +66,47 @@ def refined_config() -> MapperConfig:
     return cfg
 
 
-def stage_timing(result) -> dict:
-    loc = result.timings["stages_per_frame"].get("localization", {})
-    per_frame = [r["timings"] for r in result.timings["per_frame"] if r.get("skipped") is None]
+def stage_timing(timings: dict) -> dict:
+    """Refinement's milliseconds per mapped frame (its stage's own clock) beside the other
+    per-frame stages' and the end-to-end time, from a run's ``timings.json``."""
+    loc = timings["stages_per_frame"].get("localization", {})
+    per_frame = [r["timings"] for r in timings["per_frame"] if r.get("skipped") is None]
     other = [sum(v for k, v in t.items() if k != "fit_total") for t in per_frame]
     return {"localization_mean_ms": 1000 * loc.get("mean_s", float("nan")),
             "localization_median_ms": 1000 * loc.get("median_s", float("nan")),
             "other_stages_mean_ms": 1000 * float(np.mean(other)) if other else float("nan"),
-            "end_to_end_ms": 1000 * result.timings["end_to_end_per_frame"]["mean_s"]}
+            "end_to_end_ms": 1000 * timings["end_to_end_per_frame"]["mean_s"]}
 
 
-def synthetic(library: AssetLibrary, scene: str, seed: int, stride: int) -> dict:
+def synthetic(library: AssetLibrary, scene: str, seed: int, stride: int, reuse: bool) -> dict:
+    """Map one synthetic sequence with refinement (or, with ``reuse``, take the "refined"
+    run benchmarks/accuracy.py made of it at the same stride) and score both trajectories."""
     from assetmap.io.folder import load_gt_poses
-    from assetmap.mapper import Mapper
 
     seq = sequence(scene, seed)
-    out = CACHE / "localization" / f"{scene}_{seed}_s{stride}"
-    cfg = refined_config()
-    mapper = Mapper(cfg, library)
+    accuracy_run = CACHE / "runs" / "refined" / f"{seq.name}_s{stride}"
+    out = accuracy_run if reuse and (accuracy_run / "trajectory_refined.txt").is_file() \
+        else CACHE / "localization" / f"{scene}_{seed}_s{stride}"
     load = loadavg()
-    t = time.perf_counter()
-    result = run_sequence(FolderSource(seq, stride=stride), library, cfg, out, mapper=mapper)
-    wall = time.perf_counter() - t
-    idx, _, T_odom, T_ref = mapper.localization.trajectory()
+    wall = None
+    if out != accuracy_run:
+        t = time.perf_counter()
+        run_sequence(FolderSource(seq, stride=stride), library, refined_config(), out)
+        wall = time.perf_counter() - t
+    stamps, T_ref = read_tum(out / "trajectory_refined.txt")
+    recorded = {round(f.stamp, 6): (f.index, f.T_world_cam) for f in FolderSource(seq, stride=stride)}
+    idx = np.array([recorded[round(float(s), 6)][0] for s in stamps])
+    T_odom = np.array([recorded[round(float(s), 6)][1] for s in stamps])
     gt = load_gt_poses(seq)[idx]
-    summary = mapper.localization.summary()
+    report = json.loads((out / "report.json").read_text())["localization"]
+    timings = json.loads((out / "timings.json").read_text())
     return {
-        "scene": scene, "seed": seed, "stride": stride, "frames": len(idx),
+        "scene": scene, "seed": seed, "stride": stride, "frames": len(idx), "run": str(out.relative_to(HERE)),
         "odometry": trajectory_errors(T_odom, gt).to_dict(),
         "refined": trajectory_errors(T_ref, gt).to_dict(),
-        "unrefined": summary["unrefined"], "loops": summary["loops"], "corrections": summary["corrections"],
-        "wall_landmarks": summary["wall_landmarks"],
-        "timing": stage_timing(result), "wall_s": wall, "loadavg": {"before": load, "after": loadavg()},
+        "unrefined": report["unrefined"], "loops": report["loops"], "corrections": report["corrections"],
+        "wall_landmarks": report["wall_landmarks"],
+        "timing": stage_timing(timings), "wall_s": wall, "loadavg": {"before": load, "after": loadavg()},
     }
 
 
@@ -174,7 +185,7 @@ def cabinet(drift_seed: int) -> list[dict]:
         row = {"poses": name, "drift_seed": drift_seed, "cabinet_iou": iou, "storage_on_cabinet": n,
                "ate": trajectory_errors(T_used, T_gt).to_dict(), "loadavg": {"before": load, "after": loadavg()}}
         if refine:
-            row["timing"] = stage_timing(result)
+            row["timing"] = stage_timing(result.timings)
             row["unrefined"] = json.loads((out / "report.json").read_text())["localization"]["unrefined"]
         rows.append(row)
         print(f"cabinet, {name} (drift seed {drift_seed}): IoU {iou:.3f}, ATE {row['ate']['ate_rmse_m']:.3f} m",
@@ -231,6 +242,8 @@ def main() -> None:
     ap.add_argument("--stride", type=int, default=2)
     ap.add_argument("--no-cabinet", action="store_true")
     ap.add_argument("--drift-seeds", nargs="+", type=int, default=[0, 1, 2])
+    ap.add_argument("--reuse-accuracy", action="store_true",
+                    help="score the refined runs benchmarks/accuracy.py made (same stride) instead of mapping again")
     args = ap.parse_args()
     lib_dir = CACHE / "library"
     library = AssetLibrary.load(lib_dir) if (lib_dir / "catalog.json").exists() else build_library(lib_dir, 0)
@@ -238,7 +251,7 @@ def main() -> None:
     for scene in args.scenes:
         for seed in args.seeds:
             print(f"{scene} seed {seed} ...", flush=True)
-            r = synthetic(library, scene, seed, args.stride)
+            r = synthetic(library, scene, seed, args.stride, args.reuse_accuracy)
             rows.append(r)
             print(f"  ATE odometry {r['odometry']['ate_rmse_m']:.3f} m, refined {r['refined']['ate_rmse_m']:.3f} m; "
                   f"{r['timing']['localization_mean_ms']:.1f} ms/frame", flush=True)

@@ -322,3 +322,28 @@ def test_tum_trajectories_round_trip_and_their_errors(tmp_path):
     (tmp_path / "broken.txt").write_text("1.0 2 3 4 0 0 0\n")
     with pytest.raises(ValueError, match="broken.txt:1"):
         read_tum(tmp_path / "broken.txt")
+
+
+def test_a_loop_closure_moves_the_trajectory_and_refuses_the_map(office):
+    """A loop around the office with a yaw bias in the odometry, loop closure on: the
+    revisit of the start is detected, the pose graph moves the keyframes, the map is
+    re-fused from them, and every change is listed."""
+    t = np.linspace(0, 2 * np.pi, 25)
+    T_gt = np.array([look([2.2 + 0.9 * np.cos(a), 2.5 + 0.9 * np.sin(a), 0.4], np.degrees(a) + 150) for a in t])
+    T_odom = drifted(T_gt, yaw_deg_per_step=0.6)
+    config = LocalizationConfig()
+    config.loops.enabled = True
+    config.loops.min_travel_m = 3.0
+    config.loops.refuse_min_m = 0.0  # re-fuse on any move, to exercise it
+    config.tracking.walls = False
+    stage = run(render(office, T_gt, T_odom), config)
+    assert stage.graph.loops and stage.corrections, stage.summary()
+    c = stage.corrections[0]
+    assert c["refused"] and c["max_move_m"] >= 0.0 and c["loops"]
+    vol = stage.fusion.volume
+    # The keyframes carry the optimised poses, and the re-fused TSDF has a surface again.
+    np.testing.assert_allclose(np.array([k.T_world_cam for k in vol.keyframes]), np.array(stage.graph.T_world_cam))
+    vol.update_surface()
+    assert len(vol.surface) > 1000
+    _, _, T_o, T_r = stage.trajectory()
+    assert np.linalg.norm(T_r[-1, :2, 3] - T_gt[-1, :2, 3]) < np.linalg.norm(T_o[-1, :2, 3] - T_gt[-1, :2, 3])

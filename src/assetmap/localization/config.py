@@ -46,8 +46,10 @@ class GateConfig:
 class LoopConfig:
     """Revisits: keyframes, loop detection and the pose graph."""
 
-    enabled: bool = True
-    """Detect revisits and optimise the keyframe pose graph."""
+    enabled: bool = False
+    """Detect revisits and optimise the keyframe pose graph (off by default: on the
+    synthetic benchmark it changed the ATE little either way, and each re-fusion of the
+    map costs 0.5-3 s, 60-190 ms per frame on the hallway, docs/localization.md)."""
     radius_m: float = 1.5
     """A keyframe is a loop candidate when this close to the current one ..."""
     max_heading_deg: float = 60.0
