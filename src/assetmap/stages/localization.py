@@ -28,7 +28,7 @@ import json
 import logging
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -49,6 +49,10 @@ from assetmap.localization.tracking import (
 )
 from assetmap.localization.trajectory import write_tum
 from assetmap.types import Frame
+
+if TYPE_CHECKING:
+    from assetmap.stages.fusion import FusionStage
+    from assetmap.stages.perception import Perception
 
 log = logging.getLogger(__name__)
 
@@ -71,7 +75,7 @@ class LocalizationStage:
         last_s: seconds the last ``refine`` took.
     """
 
-    def __init__(self, config: LocalizationConfig, fusion, max_range_m: float):
+    def __init__(self, config: LocalizationConfig, fusion: FusionStage, max_range_m: float):
         self.config, self.fusion, self.max_range_m = config, fusion, float(max_range_m)
         self.graph = PoseGraph()
         self.landmarks = WallLandmarks(config.landmarks)
@@ -94,7 +98,7 @@ class LocalizationStage:
 
     # --- per frame ------------------------------------------------------------------
 
-    def refine(self, frame: Frame, structure=None) -> Frame:
+    def refine(self, frame: Frame, structure: Perception | None = None) -> Frame:
         """``frame`` with its refined pose (the frame itself when disabled).
         ``structure`` is the perception stage (its ``walls()`` and ``floor_z`` are the
         landmarks), or None."""
@@ -121,7 +125,7 @@ class LocalizationStage:
         self._seconds.append(self.last_s)
         return out
 
-    def _refine(self, frame: Frame, T_odom: np.ndarray, structure) -> tuple[np.ndarray, str]:
+    def _refine(self, frame: Frame, T_odom: np.ndarray, structure: Perception | None) -> tuple[np.ndarray, str]:
         cfg = self.config
         T_prev_odom, T_prev = self._T_odom[-1], self._T_refined[-1]
         inc = invert(T_prev_odom) @ T_odom
@@ -151,7 +155,8 @@ class LocalizationStage:
         self._edge_var += cfg.prior.variances(dist, turn)
         return T_pred, "odometry jump" if jump else reason
 
-    def _track(self, frame: Frame, T_pred: np.ndarray, var: np.ndarray, structure) -> tuple[TrackResult | None, str | None]:
+    def _track(self, frame: Frame, T_pred: np.ndarray, var: np.ndarray,
+               structure: Perception | None) -> tuple[TrackResult | None, str | None]:
         """Align the frame at ``T_pred``; the result, or why it is not trusted."""
         cfg, gate = self.config.tracking, self.config.gate
         pts = source_points(frame, cfg.point_stride, self.max_range_m, cfg.max_points)
@@ -185,7 +190,7 @@ class LocalizationStage:
         seen = self.fusion.volume.free_space(pts, near=T_world_cam[:3, 3], max_keyframes=gate.free_space_keyframes)
         return float(np.count_nonzero(seen.seen_through > 0)) > gate.max_free_space_fraction * len(pts)
 
-    def _landmarks(self, structure, frame_index: int) -> list[PlaneLandmark]:
+    def _landmarks(self, structure: Perception | None, frame_index: int) -> list[PlaneLandmark]:
         """The wall landmarks (updated from perception's walls) and, for 6-DoF tracking,
         the floor."""
         if structure is None or not self.config.tracking.walls:
@@ -295,7 +300,7 @@ class LocalizationStage:
                 np.array(self._T_odom, np.float64).reshape(-1, 4, 4),
                 np.array(self._T_refined, np.float64).reshape(-1, 4, 4))
 
-    def write_trajectory(self, path) -> Path:
+    def write_trajectory(self, path: str | Path) -> Path:
         """The refined trajectory as a TUM file (``docs/formats.md``)."""
         idx, stamps, _, T_ref = self.trajectory()
         header = (f"assetmap refined trajectory (T_world_cam), {len(idx)} frames, "
