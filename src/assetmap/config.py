@@ -141,7 +141,7 @@ class MapperConfig:
     refit_growth: float = 0.5
     """A fitted slot is refitted when its point count grew by this fraction."""
     final_refit_growth: float = 0.1
-    """At the end, a fitted slot is refitted when it grew by more than this fraction."""
+    """At the end, a fitted slot is refitted when its points changed by more than this fraction."""
     fit_every_n_frames: int = 15
     """How often slots are (re)fitted while running."""
     checkpoint_every: int = 50
