@@ -38,6 +38,9 @@ def test_jobs_are_named_after_their_sequences_and_clashes_are_refused(tmp_path, 
         make_jobs([a], tmp_path, tmp_path / "out")
     with pytest.raises(ValueError, match="no sequences"):
         make_jobs([], library_dir, tmp_path / "out")
+    assert jobs[0].poses == "refined"  # as `assetmap run`
+    with pytest.raises(ValueError, match="--poses"):
+        make_jobs([a], library_dir, tmp_path / "out", poses="odometry")
 
 
 def test_a_run_is_finished_with_its_map_and_report_and_no_checkpoint(tmp_path):

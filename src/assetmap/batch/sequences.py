@@ -17,6 +17,7 @@ each task's attempt count and frames done (the batch progress bar reads it), and
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import logging
 import os
@@ -60,14 +61,15 @@ class SequenceJob:
     """Use every N-th frame."""
     max_frames: int | None = None
     """Stop after this many frames."""
-    poses: str = "recorded"
-    """Sequence folders only: ``recorded`` or ``ground_truth`` poses."""
+    poses: str = "refined"
+    """``refined`` (the recorded poses refined against the map, as ``assetmap run`` does by
+    default), ``recorded``, or ``ground_truth`` (sequence folders only)."""
     resume: bool = True
     """Continue from a checkpoint left in the run folder (by a killed task or batch)."""
 
 
 def make_jobs(sequences: Sequence[str | Path], assets: str | Path, out_dir: str | Path, format: str = "auto",
-              stride: int = 1, max_frames: int | None = None, poses: str = "recorded") -> list[SequenceJob]:
+              stride: int = 1, max_frames: int | None = None, poses: str = "refined") -> list[SequenceJob]:
     """One job per sequence, named after its folder (or file stem).
 
     Raises:
@@ -75,6 +77,8 @@ def make_jobs(sequences: Sequence[str | Path], assets: str | Path, out_dir: str 
     """
     if not sequences:
         raise ValueError("batch: no sequences given")
+    if poses not in ("refined", "recorded", "ground_truth"):
+        raise ValueError(f"batch: --poses must be refined, recorded or ground_truth, got {poses!r}")
     assets = Path(assets).resolve()
     if not (assets / "catalog.json").is_file():
         raise ValueError(f"{assets}: asset catalog not found (build one with `assetmap assets build --out {assets}`)")
@@ -132,7 +136,9 @@ def map_sequence(job: SequenceJob, config: MapperConfig,
     from assetmap.retrieval.index import Retriever
 
     t0 = time.perf_counter()
-    if job.poses == "recorded":
+    config = copy.deepcopy(config)
+    config.localization.enabled = job.poses == "refined"
+    if job.poses in ("refined", "recorded"):
         source = open_source(job.sequence, format=job.format, stride=job.stride, max_frames=job.max_frames)
     else:
         if job.format not in ("auto", "folder"):
@@ -141,7 +147,12 @@ def map_sequence(job: SequenceJob, config: MapperConfig,
     if on_open is not None:
         on_open(len(source))
     library = AssetLibrary.load(job.assets)
-    context = backends.BuildContext(library=library, sequence_dir=job.sequence)
+    context = backends.BuildContext(library=library, sequence_dir=job.sequence,
+                                    run={"sequence": str(job.sequence), "out": str(job.out)})
+    if config.growth.enabled:
+        from assetmap.growth.observation import frame_reader_for
+
+        context.frame_reader = frame_reader_for(source)
     embedder = backends.build("embedder", config.retrieval.embedder, config, context)
     retriever = Retriever.for_library(library, embedder, config=config.retrieval.index)
     mapper = Mapper(config, library, context, retriever=retriever)

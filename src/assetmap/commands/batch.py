@@ -43,8 +43,9 @@ class Batch:
     """Stop after this many frames of each sequence."""
     no_settle: bool = False
     """Skip physics settling (the same as --physics none)."""
-    poses: Literal["recorded", "ground_truth"] = "recorded"
-    """Sequence folders only: map with the recorded poses (odometry) or with gt/poses.json."""
+    poses: Literal["refined", "recorded", "ground_truth"] = "refined"
+    """As `assetmap run --poses`: refined (the recorded poses refined against the map, with
+    OUT/<name>/trajectory_refined.txt), recorded, or ground_truth (sequence folders only)."""
     force: bool = False
     """Map every sequence again from its first frame, finished or not."""
 
