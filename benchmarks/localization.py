@@ -60,9 +60,10 @@ def sequence(scene: str, seed: int) -> Path:
     return out
 
 
-def refined_config() -> MapperConfig:
+def refined_config(loops: bool = False) -> MapperConfig:
     cfg = MapperConfig(settle=None)
     cfg.localization.enabled = True
+    cfg.localization.loops.enabled = loops
     return cfg
 
 
@@ -78,20 +79,20 @@ def stage_timing(timings: dict) -> dict:
             "end_to_end_ms": 1000 * timings["end_to_end_per_frame"]["mean_s"]}
 
 
-def synthetic(library: AssetLibrary, scene: str, seed: int, stride: int, reuse: bool) -> dict:
+def synthetic(library: AssetLibrary, scene: str, seed: int, stride: int, reuse: bool, loops: bool = False) -> dict:
     """Map one synthetic sequence with refinement (or, with ``reuse``, take the "refined"
     run benchmarks/accuracy.py made of it at the same stride) and score both trajectories."""
     from assetmap.io.folder import load_gt_poses
 
     seq = sequence(scene, seed)
     accuracy_run = CACHE / "runs" / "refined" / f"{seq.name}_s{stride}"
-    out = accuracy_run if reuse and (accuracy_run / "trajectory_refined.txt").is_file() \
-        else CACHE / "localization" / f"{scene}_{seed}_s{stride}"
+    out = accuracy_run if reuse and not loops and (accuracy_run / "trajectory_refined.txt").is_file() \
+        else CACHE / "localization" / f"{scene}_{seed}_s{stride}{'_loops' if loops else ''}"
     load = loadavg()
     wall = None
     if out != accuracy_run:
         t = time.perf_counter()
-        run_sequence(FolderSource(seq, stride=stride), library, refined_config(), out)
+        run_sequence(FolderSource(seq, stride=stride), library, refined_config(loops), out)
         wall = time.perf_counter() - t
     stamps, T_ref = read_tum(out / "trajectory_refined.txt")
     recorded = {round(f.stamp, 6): (f.index, f.T_world_cam) for f in FolderSource(seq, stride=stride)}
@@ -101,10 +102,11 @@ def synthetic(library: AssetLibrary, scene: str, seed: int, stride: int, reuse: 
     report = json.loads((out / "report.json").read_text())["localization"]
     timings = json.loads((out / "timings.json").read_text())
     return {
-        "scene": scene, "seed": seed, "stride": stride, "frames": len(idx), "run": str(out.relative_to(HERE)),
+        "scene": scene, "seed": seed, "stride": stride, "loops": loops, "frames": len(idx),
+        "run": str(out.relative_to(HERE)),
         "odometry": trajectory_errors(T_odom, gt).to_dict(),
         "refined": trajectory_errors(T_ref, gt).to_dict(),
-        "unrefined": report["unrefined"], "loops": report["loops"], "corrections": report["corrections"],
+        "unrefined": report["unrefined"], "loop_edges": report["loops"], "corrections": report["corrections"],
         "wall_landmarks": report["wall_landmarks"],
         "timing": stage_timing(timings), "wall_s": wall, "loadavg": {"before": load, "after": loadavg()},
     }
@@ -200,29 +202,31 @@ def markdown(rows: list[dict], cab: list[dict], meta: dict) -> str:
     md = ["# Localization: drifting odometry refined against the map", "",
           "ATE RMSE after rigid alignment and RPE over one mapped frame (TUM's definitions), "
           "against ground truth; final: the last frame's position error without alignment.", "",
-          "| scene | seed | frames | ATE odom (m) | ATE refined (m) | ratio | RPE odom (m) | RPE refined (m) "
+          "| scene | seed | loops | frames | ATE odom (m) | ATE refined (m) | ratio | RPE odom (m) | RPE refined (m) "
           "| final odom (m) | final refined (m) | not refined | loops | refine ms/frame (mean, median) "
           "| other stages ms/frame | load |",
-          "|:--|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|:--|"]
+          "|:--|--:|:--|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|:--|"]
     for r in rows:
         o, f, t = r["odometry"], r["refined"], r["timing"]
-        md.append(f"| {r['scene']} | {r['seed']} | {r['frames']} | {o['ate_rmse_m']:.3f} | {f['ate_rmse_m']:.3f} | "
+        md.append(f"| {r['scene']} | {r['seed']} | {'on' if r['loops'] else 'off'} | {r['frames']} | {o['ate_rmse_m']:.3f} | {f['ate_rmse_m']:.3f} | "
                   f"{o['ate_rmse_m'] / max(f['ate_rmse_m'], 1e-9):.1f}x | {o['rpe_trans_rmse_m']:.3f} | "
                   f"{f['rpe_trans_rmse_m']:.3f} | {o['final_error_m']:.3f} | {f['final_error_m']:.3f} | "
-                  f"{sum(r['unrefined'].values())} | {r['loops']} | {t['localization_mean_ms']:.1f}, "
+                  f"{sum(r['unrefined'].values())} | {r['loop_edges']} | {t['localization_mean_ms']:.1f}, "
                   f"{t['localization_median_ms']:.1f} | {t['other_stages_mean_ms']:.0f} | "
                   f"{r['loadavg']['before'][0]:.1f}-{r['loadavg']['after'][0]:.1f} |")
     if rows:
-        by_scene: dict[str, list] = {}
+        groups: dict[tuple, list] = {}
         for r in rows:
-            by_scene.setdefault(r["scene"], []).append(r)
-        md += ["", "| scene | ATE odom (mean) | ATE refined (mean) | ratio of means |", "|:--|--:|--:|--:|"]
-        for s, rs in by_scene.items():
+            groups.setdefault((r["scene"], r["loops"]), []).append(r)
+        md += ["", "| scene | loops | ATE odom (mean) | ATE refined (mean) | ratio of means | refine ms/frame (mean) |",
+               "|:--|:--|--:|--:|--:|--:|"]
+        for (scene, loops), rs in groups.items():
             a = np.mean([r["odometry"]["ate_rmse_m"] for r in rs])
             b = np.mean([r["refined"]["ate_rmse_m"] for r in rs])
-            md.append(f"| {s} | {a:.3f} | {b:.3f} | {a / max(b, 1e-9):.1f}x |")
-        ms = np.concatenate([[r["timing"]["localization_mean_ms"]] for r in rows])
-        md += ["", f"Refinement cost over all runs: {ms.mean():.1f} ms per frame (mean of the runs' means)."]
+            t = np.mean([r["timing"]["localization_mean_ms"] for r in rs])
+            md.append(f"| {scene} | {'on' if loops else 'off'} | {a:.3f} | {b:.3f} | {a / max(b, 1e-9):.1f}x | {t:.1f} |")
+        ms = np.array([r["timing"]["localization_mean_ms"] for r in rows if not r["loops"]])
+        md += ["", f"Refinement cost, loop closure off: {ms.mean():.1f} ms per frame (mean of the runs' means)."]
     if cab:
         md += ["", "## TUM cabinet (freiburg3), poses replaced by drifted ones", "",
                "| poses | drift seed | cabinet IoU | storage objects on it | ATE (m) | refine ms/frame |",
@@ -242,6 +246,7 @@ def main() -> None:
     ap.add_argument("--stride", type=int, default=2)
     ap.add_argument("--no-cabinet", action="store_true")
     ap.add_argument("--drift-seeds", nargs="+", type=int, default=[0, 1, 2])
+    ap.add_argument("--loops", action="store_true", help="also map the synthetic sequences with loop closure on")
     ap.add_argument("--reuse-accuracy", action="store_true",
                     help="score the refined runs benchmarks/accuracy.py made (same stride) instead of mapping again")
     args = ap.parse_args()
@@ -251,10 +256,11 @@ def main() -> None:
     for scene in args.scenes:
         for seed in args.seeds:
             print(f"{scene} seed {seed} ...", flush=True)
-            r = synthetic(library, scene, seed, args.stride, args.reuse_accuracy)
-            rows.append(r)
-            print(f"  ATE odometry {r['odometry']['ate_rmse_m']:.3f} m, refined {r['refined']['ate_rmse_m']:.3f} m; "
-                  f"{r['timing']['localization_mean_ms']:.1f} ms/frame", flush=True)
+            for loops in (False, True) if args.loops else (False,):
+                r = synthetic(library, scene, seed, args.stride, args.reuse_accuracy, loops)
+                rows.append(r)
+                print(f"  loops {loops}: ATE odometry {r['odometry']['ate_rmse_m']:.3f} m, refined "
+                      f"{r['refined']['ate_rmse_m']:.3f} m; {r['timing']['localization_mean_ms']:.1f} ms/frame", flush=True)
     cab = [] if args.no_cabinet or not (CABINET / "rgb.txt").is_file() else \
         [row for s in args.drift_seeds for row in cabinet(s)]
     meta = {"machine": platform.platform(), "python": platform.python_version(), "cores": 2,

@@ -1,19 +1,23 @@
-"""Speed benchmark: per-stage timing like the paper's table, and scaling with map size.
+"""Speed benchmark: end to end against the floor and the TSDF peer, in one run on the
+same frames; per-stage timing like the paper's table; scaling with map size; memory.
 
-1. A hallway run (synthetic, embedded default): end-to-end time per frame and per
-   object, segmentation, tracking, retrieval, registration, reconciliation and settling
-   per frame (mean +- std), against the floor under any mapper: reading the frames
-   and unprojecting their depth, measured in the same process.
-2. Scaling: the per-frame cost of ``Mapper.add`` when the map already holds 50, 500
-   and 2,000 objects (slots with fitted assets spread over a large floor, out of the
-   camera's view, so only the map's size changes), and one reconciliation call at
-   those sizes.
-3. Peak resident memory of the process.
+1. The frames of one synthetic sequence are read once (warming the disk cache), then,
+   in this process and on the same frames:
+   - **floor**: reading a frame from disk and unprojecting its depth (the cost under any
+     mapper);
+   - **TSDF peer**: Open3D's voxel-block TSDF integration of the full 640 x 480 frame
+     (3 cm voxels, 4 m): the dense step of Kimera, Hydra and Clio;
+   - **assetmap**: ``run_sequence`` end to end (every stage, checkpoints, the final fit,
+     settling, the output files): wall time / frames.
+2. Per-stage times per frame (mean +- std) and the final fit at ``finish``.
+3. Scaling: the per-frame cost of ``Mapper.add`` with 50, 500 and 2,000 fitted objects
+   already in the map (slots and candidates far from the trajectory, out of view), and
+   one reconciliation call at those sizes (incremental segmentation, see ``scaling``).
+4. Peak resident memory.
 
-    .venv/bin/python benchmarks/speed.py [--scene hallway] [--seed 0] [--frames N] [--stride 1]
+    .venv/bin/python benchmarks/speed.py [--scene hallway] [--seed 0] [--stride 2]
 
-Writes benchmarks/results/speed.json and speed.md. Retrieval query time at 100, 1,000
-and 10,000 assets is measured by benchmarks/retrieval.py (results/retrieval.md).
+Writes benchmarks/results/speed.json and speed.md.
 """
 
 from __future__ import annotations
@@ -38,6 +42,7 @@ from assetmap.pipeline import run_sequence
 from assetmap.reconcile.clusters import reconcile
 from assetmap.reconcile.scores import ExplanationScores
 from assetmap.stages.fitting import SlotFit
+from assetmap.tracking.slots import SlotState
 from assetmap.types import Registration
 
 HERE = Path(__file__).parent
@@ -50,11 +55,10 @@ def ms(values) -> str:
     return f"{v.mean():.1f} ± {v.std():.1f}"
 
 
-def floor_cost(seq: Path, stride: int) -> dict:
-    """Read every frame and unproject its depth: the cost under any mapper."""
+def floor_cost(source: FolderSource) -> list[float]:
+    """Per frame: read it from disk (decode) and unproject its depth into world points."""
     times = []
-    src = FolderSource(seq, stride=stride)
-    it = iter(src)
+    it = iter(source)
     while True:
         t = time.perf_counter()
         try:
@@ -63,47 +67,62 @@ def floor_cost(seq: Path, stride: int) -> dict:
             break
         unproject_depth(frame.depth_m, frame.intrinsics, T_world_cam=frame.T_world_cam)
         times.append(time.perf_counter() - t)
-    return {"mean_s": float(np.mean(times)), "std_s": float(np.std(times)), "frames": len(times)}
+    return times
+
+
+def tsdf_peer(frames) -> list[float]:
+    """Per frame: Open3D VoxelBlockGrid TSDF integration of the whole frame (3 cm, 4 m)."""
+    import open3d as o3d
+    import open3d.core as o3c
+
+    grid = o3d.t.geometry.VoxelBlockGrid(["tsdf", "weight", "color"], [o3c.float32, o3c.uint16, o3c.uint16],
+                                         [[1], [1], [3]], voxel_size=0.03, block_resolution=8, block_count=40000)
+    times = []
+    for f in frames:
+        t = time.perf_counter()
+        K = f.intrinsics
+        intr = o3c.Tensor(np.array([[K.fx, 0, K.cx], [0, K.fy, K.cy], [0, 0, 1]]), o3c.float64)
+        extr = o3c.Tensor(np.linalg.inv(f.T_world_cam), o3c.float64)
+        depth = o3d.t.geometry.Image(o3c.Tensor(np.round(f.depth_m * 1000).astype(np.uint16)))
+        color = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(f.rgb)))
+        blocks = grid.compute_unique_block_coordinates(depth, intr, extr, 1000.0, 4.0, 4.0)
+        grid.integrate(blocks, depth, color, intr, intr, extr, 1000.0, 4.0, 4.0)
+        times.append(time.perf_counter() - t)
+    return times
 
 
 def populate(mapper: Mapper, library: AssetLibrary, n: int, rng: np.random.Generator) -> None:
-    """Add ``n`` fitted slots on a grid 50+ m away from the trajectory."""
+    """``n`` fitted slots with candidates on a grid 60+ m from the trajectory."""
+    from assetmap.geometry.voxels import pack_keys, voxel_keys
+
     assets = [a for a in library if a.category in ("chair", "table", "storage")]
     side = int(np.ceil(np.sqrt(n)))
+    slots = mapper.perception.slots
     for k in range(n):
         x, y = 60.0 + 2.0 * (k % side), 60.0 + 2.0 * (k // side)
         asset = assets[k % len(assets)]
         T = yaw_transform(float(rng.uniform(-np.pi, np.pi)), [x, y, 0.0])
-        sid = mapper.tracker._new_slot()
-        s = mapper.tracker.slots[sid]
-        pts = (rng.uniform(-0.3, 0.3, (400, 3)) + [x, y, 0.4]).astype(np.float32)
-        from assetmap.types import Detection, Frame
-
-        fake = Frame(10**6 + k, 0.0, np.zeros((2, 2, 3), np.uint8), np.zeros((2, 2), np.float32),
-                     _TINY_K, np.eye(4))
-        mapper.tracker._add(s, fake, Detection(np.ones((2, 2), bool)), pts, np.zeros((400, 3), np.uint8))
+        pts = rng.uniform(-0.3, 0.3, (400, 3)) + [x, y, 0.4]
+        sid = 10**6 + k
+        keys, first = np.unique(pack_keys(voxel_keys(pts, 0.03)), return_index=True)
+        p = pts[first]
+        slots[sid] = SlotState(sid, keys, p, np.full((len(p), 3), 128.0), np.ones(len(p), np.int64),
+                               np.unique(pack_keys(voxel_keys(p, 0.1))), p.min(0), p.max(0), frames=[0, 1],
+                               views=[np.eye(4), np.eye(4)], version=1)
         reg = Registration(asset.asset_id, T, 1.0, 0.8, 0.01, 0.5)
         cand = mapper.fitting._candidate(sid, 0, reg, 0.9)
         cand.scores = ExplanationScores(400, 0.5, 0.5, 400 * 0.5)
-        mapper.fitting.fits[sid] = SlotFit(s.version, s.n_points, [cand])
+        mapper.fitting.fits[sid] = SlotFit(1, len(p), [cand])
 
 
-def _tiny_intrinsics():
-    from assetmap.geometry.camera import CameraIntrinsics
-
-    return CameraIntrinsics(2, 2, 1.0, 1.0, 0.5, 0.5)
-
-
-_TINY_K = _tiny_intrinsics()
-
-
-def scaling(library: AssetLibrary, seq: Path, sizes: list[int], n_frames: int) -> list[dict]:
+def scaling(library: AssetLibrary, frames, sizes: list[int]) -> list[dict]:
+    """``Mapper.add`` per frame with ``n`` objects already in the map. The segmentation is
+    incremental here (the placed slots lie outside every changed region and stay; a full
+    pass would segment them away, as they have no voxels in the fused volume)."""
     rows = []
-    frames = list(FolderSource(seq, max_frames=n_frames))
     for n in sizes:
         cfg = MapperConfig(settle=None)
-        cfg.fit_every_n_frames = 10**9  # time association and bookkeeping, not fitting
-        cfg.reconcile.every_n_frames = 10**9
+        cfg.segmenter.geometric.incremental = True
         mapper = Mapper(cfg, library)
         populate(mapper, library, n, np.random.default_rng(0))
         times = []
@@ -113,7 +132,7 @@ def scaling(library: AssetLibrary, seq: Path, sizes: list[int], n_frames: int) -
             times.append(time.perf_counter() - t)
         cands = mapper.fitting.candidates()
         t = time.perf_counter()
-        reps = 5
+        reps = 3
         for _ in range(reps):
             reconcile(cands, cfg.reconcile)
         rec = (time.perf_counter() - t) / reps
@@ -129,9 +148,9 @@ def main() -> None:
     ap.add_argument("--scene", default="hallway")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--frames", type=int, default=None, help="frames to synthesise (default: the scene's)")
-    ap.add_argument("--stride", type=int, default=1)
+    ap.add_argument("--stride", type=int, default=2, help="map every N-th frame (the benchmark's protocol)")
     ap.add_argument("--sizes", nargs="+", type=int, default=[50, 500, 2000])
-    ap.add_argument("--scaling-frames", type=int, default=12)
+    ap.add_argument("--scaling-frames", type=int, default=40)
     args = ap.parse_args()
 
     from assetmap.synth.sequence import SynthConfig, synthesize
@@ -143,55 +162,63 @@ def main() -> None:
     if not (seq / "sequence.json").exists():
         synthesize(SynthConfig(scene=args.scene, seed=args.seed, trajectory=TrajectoryConfig(frames=args.frames),
                                previews=False, scene_files=False), seq)
-
-    print("floor: reading + unprojecting frames", flush=True)
-    floor = floor_cost(seq, args.stride)
-    print(f"mapping {seq.name}", flush=True)
-    cfg = MapperConfig()
+    source = FolderSource(seq, stride=args.stride, poses="ground_truth")
+    frames = list(source)  # warms the disk cache: the floor is measured warm
+    print(f"{len(frames)} frames; floor", flush=True)
+    floor = floor_cost(source)
+    print("TSDF peer", flush=True)
+    peer = tsdf_peer(frames)
+    print(f"assetmap on {seq.name}", flush=True)
     t = time.perf_counter()
-    result = run_sequence(FolderSource(seq, stride=args.stride), library, cfg, CACHE / "runs" / "speed" / seq.name)
+    result = run_sequence(source, library, MapperConfig(), CACHE / "runs" / "speed" / seq.name)
     wall = time.perf_counter() - t
     tm = result.timings
     per_frame = [r for r in tm["per_frame"] if r["skipped"] is None]
-    stage = {k: [r["timings"].get(k, 0.0) for r in per_frame]
-             for k in ("segmentation", "tracking", "retrieval", "registration", "reconciliation")}
+    stages = ("fusion", "segmentation", "tracking", "retrieval", "registration", "reconciliation")
+    stage = {k: [r["timings"].get(k, 0.0) for r in per_frame] for k in stages}
     n_obj = max(1, len(result.scene.objects))
     fin = tm["finish"]
     print("scaling with map size", flush=True)
-    scale_rows = scaling(library, seq, args.sizes, args.scaling_frames)
+    scale_rows = scaling(library, frames[: args.scaling_frames], args.sizes)
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
     e2e = wall / max(1, len(per_frame))
+    floor_s, peer_s = float(np.mean(floor)), float(np.mean(peer))
+    flat = scale_rows[-1]["per_frame_mean_s"] / scale_rows[0]["per_frame_mean_s"] - 1 if scale_rows else None
     data = {
-        "schema": "assetmap.bench.speed/1",
+        "schema": "assetmap.bench.speed/2",
         "machine": platform.platform(), "python": platform.python_version(), "cpus": _cpus(),
-        "sequence": seq.name, "frames": len(per_frame), "objects": len(result.scene.objects),
+        "sequence": seq.name, "stride": args.stride, "frames": len(per_frame), "objects": len(result.scene.objects),
         "end_to_end_per_frame_s": e2e, "end_to_end_per_object_s": wall / n_obj,
+        "floor_per_frame_s": floor_s, "tsdf_peer_per_frame_s": peer_s,
+        "ratio_to_floor": e2e / floor_s, "ratio_to_tsdf_peer": e2e / peer_s,
         "stages_per_frame": {k: {"mean_s": float(np.mean(v)), "std_s": float(np.std(v))} for k, v in stage.items()},
-        "finish_s": fin, "floor_per_frame": floor, "ratio_to_floor": e2e / floor["mean_s"],
-        "scaling": scale_rows, "peak_rss_mb": peak_mb,
+        "finish_s": fin, "scaling": scale_rows, "scaling_50_to_2000": flat, "peak_rss_mb": peak_mb,
         "load_average_1_5_15": list(os.getloadavg()),
     }
     OUT.mkdir(exist_ok=True)
     write_json(OUT / "speed.json", data)
     lines = [
-        f"# Speed ({seq.name}, {len(per_frame)} frames, {len(result.scene.objects)} objects)",
+        f"# Speed ({seq.name}, every {args.stride}nd frame: {len(per_frame)} frames, {len(result.scene.objects)} objects)",
         "",
-        f"Machine: {data['machine']}, {data['cpus']} CPUs, Python {data['python']}, load average at the end "
-        f"{data['load_average_1_5_15'][1]:.1f} (5 min; other jobs shared the cores). Per-frame stage times",
-        "include the slot fits that fall on that frame; `finish` is the final fit, reconciliation and settling.",
+        f"Machine: {data['machine']}, {data['cpus']} CPUs, Python {data['python']}; load average at the end "
+        f"{data['load_average_1_5_15'][1]:.1f} (5 min; other jobs may share the cores). The floor, the TSDF peer "
+        "and assetmap were measured in this one process on the same frames. Per-frame stage times include the "
+        "slot fits that fall on that frame; `finish` is the final fit, reconciliation and settling.",
         "",
-        "| stage | time |",
-        "|---|---|",
-        f"| end to end, per frame (wall / frames) | {e2e * 1000:.0f} ms |",
-        f"| end to end, per object | {wall / n_obj:.2f} s |",
-        *(f"| {k}, per frame | {ms(v)} ms |" for k, v in stage.items()),
-        f"| finish: fit | {fin.get('fit', 0):.2f} s |",
-        f"| finish: reconciliation | {fin.get('reconciliation', 0) * 1000:.1f} ms |",
-        f"| finish: settling | {fin.get('settling', 0):.2f} s |",
-        f"| floor: read + unproject a frame | {ms([floor['mean_s']])} ms |",
-        f"| ratio end to end / floor | {data['ratio_to_floor']:.1f} |",
-        f"| peak resident memory | {peak_mb:.0f} MB |",
+        "| measure | time | target (first bar) |",
+        "|---|---|---|",
+        f"| assetmap end to end, per frame (wall / frames) | {e2e * 1000:.0f} ms | 66 ms (100 ms) |",
+        f"| floor: read + unproject a frame, warm | {floor_s * 1000:.1f} ms | |",
+        f"| TSDF peer: Open3D voxel-block integration, 640 x 480, 3 cm | {peer_s * 1000:.1f} ms | |",
+        f"| end to end / floor | {data['ratio_to_floor']:.1f} | 4.5 (8) |",
+        f"| end to end / TSDF peer | {data['ratio_to_tsdf_peer']:.1f} | 4 (8) |",
+        f"| end to end, per object | {wall / n_obj:.2f} s | |",
+        *(f"| {k}, per frame | {ms(v)} ms | |" for k, v in stage.items()),
+        f"| finish: final fit | {fin.get('fit', 0):.2f} s | 1 s |",
+        f"| finish: reconciliation | {fin.get('reconciliation', 0) * 1000:.1f} ms | |",
+        f"| finish: settling | {fin.get('settling', 0):.2f} s | |",
+        f"| peak resident memory | {peak_mb:.0f} MB | |",
         "",
         "## Scaling with map size",
         "",
@@ -199,6 +226,9 @@ def main() -> None:
         "|---|---|---|",
         *(f"| {r['objects']} | {r['per_frame_mean_s'] * 1000:.1f} ± {r['per_frame_std_s'] * 1000:.1f} ms "
           f"| {r['reconcile_call_s'] * 1000:.2f} ms |" for r in scale_rows),
+        "",
+        (f"Per-frame cost at {args.sizes[-1]} objects vs {args.sizes[0]}: {flat * 100:+.0f} % (target: within 20 %)."
+         if flat is not None else ""),
         "",
         "Retrieval query time against library size: see retrieval.md.",
     ]

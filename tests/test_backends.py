@@ -18,7 +18,6 @@ from assetmap.io.folder import FolderSource
 from assetmap.mapper import Mapper
 from assetmap.types import Detection
 
-
 EMBEDDED = {("segmenter", "geometric"), ("segmenter", "geometric-2d"), ("segmenter", "oracle"),
             ("embedder", "geometric"), ("physics", "pybullet"), ("physics", "none")}
 

@@ -48,7 +48,10 @@ class VolumeSegmenterConfig:
     every_n_frames: int = 5
     """Frames between updates of the structure and the slots."""
     incremental: bool = False
-    """Segment again only where the volume changed (and the slots reaching into it)."""
+    """Segment again only where the volume changed (and the slots reaching into it); a
+    full pass when the floor or the walls moved. About half the segmentation time, but off
+    by default: on the unseen office (seed 0) it found fewer objects than the full pass
+    (strict F1 0.78 against 0.94), slots near the edge of a changed region being cut."""
     shell_link_voxels: float = 2.0
     """Occupied voxels within this many voxels of object surface connect it."""
     min_voxels: int = 40
@@ -100,24 +103,29 @@ class Component:
 
 
 def segment_surface(surface: SurfaceVoxels, occupied_world: np.ndarray, structure: FusedStructure,
-                    voxel_m: float, config: VolumeSegmenterConfig) -> list[Component]:
+                    voxel_m: float, config: VolumeSegmenterConfig,
+                    whole: SurfaceVoxels | None = None) -> list[Component]:
     """The objects and doors of the fused map (see the module docstring).
 
     Args:
-        surface: every surface voxel of the map.
-        occupied_world: (M, 3) world positions of the occupied voxels.
+        surface: the surface voxels to segment (every one of the map, or a region).
+        occupied_world: (M, 3) world positions of the occupied voxels (of that region).
         structure: the fitted floor and walls.
         voxel_m: the TSDF voxel size.
         config: segmentation parameters.
+        whole: every surface voxel of the map when ``surface`` is a region: doors flush
+            with a wall are found on whole walls, and those reaching into the region are
+            returned whole.
     """
     if len(surface) == 0:
         return []
-    wall = structure.mask(surface.points, surface.normals)
-    doors = _flush_doors(surface, wall, structure, config)
-    for keys in doors:
-        wall[np.isin(surface.keys, keys)] = False
-    out = [Component(surface.select(np.isin(surface.keys, keys)), "door") for keys in doors]
-    objects = surface.select(~wall & ~np.isin(surface.keys, np.concatenate(doors) if doors else []))
+    whole = surface if whole is None else whole
+    doors = [k for k in _flush_doors(whole, structure.mask(whole.points, whole.normals), structure, config)
+             if whole is surface or np.isin(k, surface.keys).any()]
+    door_keys = np.concatenate(doors) if doors else np.zeros(0, np.int64)
+    out = [Component(whole.select(np.isin(whole.keys, keys)), "door") for keys in doors]
+    in_door = np.isin(surface.keys, door_keys)
+    objects = surface.select(~structure.mask(surface.points, surface.normals) & ~in_door)
     if len(objects) == 0:
         return out
     link = _shell(objects.points, occupied_world, structure, voxel_m * config.shell_link_voxels)

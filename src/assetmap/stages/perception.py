@@ -237,7 +237,8 @@ class VolumePerception:
             occupied = vol.occupied_points(blocks)
         else:
             surface, occupied = vol.surface, vol.occupied_points()
-        components = segment_surface(surface, occupied, self.structure, vol.config.voxel_m, self.config)
+        components = segment_surface(surface, occupied, self.structure, vol.config.voxel_m, self.config,
+                                     whole=vol.surface)
         t1 = time.perf_counter()
         changed = self._match(components, keep)
         return PerceptionUpdate(len(components), len(components), frozenset(changed), t1 - t0,
