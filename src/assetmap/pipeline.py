@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -26,12 +26,15 @@ from assetmap import checkpoint
 from assetmap.backends import BuildContext
 from assetmap.config import MapperConfig
 from assetmap.io.atomic import remove_stale_tmp, write_json, write_npz
+from assetmap.live import LivePacer
 from assetmap.mapper import Mapper
 from assetmap.stages.contracts import TIMED_STAGES, FrameReport
 from assetmap.stages.perception import slot_arrays
-from assetmap.types import SceneMap
+from assetmap.types import Frame, SceneMap
 
 log = logging.getLogger(__name__)
+
+LIVE_DROPPED = "live: dropped, the mapper was behind"
 
 @dataclass
 class RunResult:
@@ -49,6 +52,7 @@ def run_sequence(
     resume: bool = False,
     on_frame: Callable[[FrameReport], None] | None = None,
     mapper: Mapper | None = None,
+    live: LivePacer | None = None,
 ) -> RunResult:
     """Map ``source`` with ``library`` and write everything into ``out_dir``.
 
@@ -58,6 +62,10 @@ def run_sequence(
     checking it belongs to this run (same source, config and library). A frame that
     cannot be read is reported by the source as a ``ValueError`` naming the file: the
     run stops there, but the checkpoint holds all the work done so far.
+
+    ``live`` replays the frames on the wall clock and drops those the mapper is too slow
+    for (``assetmap.live``; a resumed run replays from its checkpoint's frame); its drops
+    and latencies go to ``timings.json`` ``live``.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -84,11 +92,11 @@ def run_sequence(
                              "checkpoint was made from; delete it to start afresh")
 
     t_run = last_save = time.perf_counter()
-    frames = iter(source)
+    frames = _stream(iter(source), start, live)
     position = -1
     while True:
         try:
-            frame = next(frames)
+            frame, take = next(frames)
         except StopIteration:
             break
         except ValueError as e:
@@ -99,14 +107,19 @@ def run_sequence(
             raise ValueError(f"{e}\n  the {max(done, start)} frames before it are saved in {ckpt_path}; "
                              f"fix or drop that frame, then rerun with --resume") from e
         position += 1
-        if position < start:
+        if take is None:
             digest.add(frame)
             if on_frame is not None:
                 on_frame(FrameReport(frame.index, skipped="done before resume"))
             continue
         check_resumed_frames()
         digest.add(frame)
-        report = mapper.add(frame)
+        if take:
+            report = mapper.add(frame)
+            if live is not None:
+                live.mapped()
+        else:
+            report = FrameReport(frame.index, skipped=LIVE_DROPPED)
         if on_frame is not None:
             on_frame(report)
         now = time.perf_counter()
@@ -133,6 +146,8 @@ def run_sequence(
     if localization is not None and localization.enabled:
         outputs["trajectory"] = localization.write_trajectory(out_dir / "trajectory_refined.txt")
     timings = timing_summary(mapper, wall)
+    if live is not None:
+        timings["live"] = live.summary()
     outputs["timings"] = write_json(out_dir / "timings.json", timings)
     outputs["report"] = write_json(out_dir / "report.json", {
         "frames": position + 1,
@@ -148,6 +163,22 @@ def run_sequence(
     })
     ckpt_path.unlink(missing_ok=True)
     return RunResult(scene, out_dir, outputs, timings)
+
+
+def _stream(frames: Iterator[Frame], start: int, live: LivePacer | None) -> Iterator[tuple[Frame, bool | None]]:
+    """``(frame, take)``: the first ``start`` frames (done before a resume) with ``None``,
+    then every frame with True, or, live, with whether the pacer lets the mapper take it."""
+    for _ in range(start):
+        frame = next(frames, None)
+        if frame is None:
+            return
+        yield frame, None
+    if live is None:
+        for frame in frames:
+            yield frame, True
+    else:
+        for _, frame, take in live.pace(frames):
+            yield frame, take
 
 
 def _folder_of(source) -> Path | None:

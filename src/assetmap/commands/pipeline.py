@@ -56,6 +56,13 @@ class Run:
     """Like --grow, but copy ASSETS to this new folder first and grow the copy (ASSETS stays untouched)."""
     generator: str | None = None
     """Generator of the grown assets: observed (no weights), sam3d (SAM 3D Objects), or auto."""
+    live: bool = False
+    """Replay the frames at the sensor's rate (their stamps, or --rate) on the wall clock, as
+    a camera would deliver them: when the mapper falls behind, it takes the newest frame that
+    has arrived and the others are dropped; timings.json `live` gives the drops and the
+    latency from a frame's arrival to the map (not reproducible: it depends on the machine)."""
+    rate: float | None = None
+    """With --live: frames per second to offer (default: the frames' own stamps)."""
 
     def run(self) -> int:
         cfg = resolve_config(self.preset, self.config, self.segmenter, self.embedder,
@@ -70,8 +77,15 @@ class Run:
                 cfg.growth.generator = self.generator
         if self.grow_into is not None:
             assets = copy_library(self.assets, self.grow_into, reuse=self.resume)
+        if self.rate is not None and not self.live:
+            raise ValueError("--rate applies to --live runs only")
+        live = None
+        if self.live:
+            from assetmap.live import LivePacer
+
+            live = LivePacer(self.rate)
         result = run_with_progress(self.sequence, assets, self.out, cfg, self.format, self.stride,
-                                   self.max_frames, self.resume, self.poses, self.allow_incomplete)
+                                   self.max_frames, self.resume, self.poses, self.allow_incomplete, live)
         _print_run_summary(result)
         return 0
 
@@ -126,7 +140,7 @@ def resolve_config(preset_name: str = "default", config_file: Path | None = None
 
 def run_with_progress(sequence: Path, assets: Path, out: Path, cfg, fmt: str = "auto", stride: int = 1,
                       max_frames: int | None = None, resume: bool = False, poses: str = "refined",
-                      allow_incomplete: bool = False):
+                      allow_incomplete: bool = False, live=None):
     """Open the source and library, then run the pipeline with a rich progress bar.
     ``poses``: ``refined`` (the source's poses refined against the map: turns on
     ``cfg.localization``), ``recorded`` or ``ground_truth`` (sequence folders)."""
@@ -170,7 +184,7 @@ def run_with_progress(sequence: Path, assets: Path, out: Path, cfg, fmt: str = "
         def on_frame(report) -> None:
             bar.update(task, advance=1, slots=report.slots, objects=report.objects)
 
-        return run_sequence(source, library, cfg, out, resume=resume, on_frame=on_frame, mapper=mapper)
+        return run_sequence(source, library, cfg, out, resume=resume, on_frame=on_frame, mapper=mapper, live=live)
 
 
 def _print_run_summary(result) -> None:
@@ -189,6 +203,12 @@ def _print_run_summary(result) -> None:
         table.add_row(k, str(v))
     console.print(table)
     console.print(f"{t['frames']} frames, {t['end_to_end_per_frame']['mean_s'] * 1000:.0f} ms per frame end to end")
+    if "live" in t:
+        lv, lat = t["live"], t["live"]["latency"]
+        console.print(f"live: {lv['frames_mapped']} of {lv['frames_offered']} frames mapped, {lv['frames_dropped']} "
+                      f"dropped (the mapper was behind; at most {lv['longest_drop_run']} in a row)"
+                      + (f"; latency from arrival to map {lat['median_s'] * 1000:.0f} ms median, "
+                         f"{lat['p95_s'] * 1000:.0f} ms p95" if lat else ""))
     growth = result.scene.metadata.get("growth")
     if growth is not None:
         for a in growth["assets"]:
