@@ -81,6 +81,10 @@ class VolumeSegmenterConfig:
     """Heights above the floor of a table top that things tucked under it are split off."""
     min_top_area_m2: float = 0.1
     """Smallest horizontal patch that is a table top, square metres."""
+    top_close_cells: int = 3
+    """Gaps of up to this many 5 cm cells in a table top's observed patch are closed."""
+    top_min_width_cells: int = 7
+    """A table top is somewhere at least this many 5 cm cells wide (odd; a sofa's back is not)."""
     min_split_width_m: float = 0.25
     """Below a table top, only parts at least this wide (a chair, not a leg) are split off."""
     min_overlap: float = 0.3
@@ -170,19 +174,22 @@ def _split_at_top(part: SurfaceVoxels, nodes: np.ndarray, floor: float, voxel_m:
 
     horizontal = (np.abs(part.normals[:, 2]) > 0.85) & (part.points[:, 2] > floor + cfg.top_height_m[0]) \
         & (part.points[:, 2] < floor + cfg.top_height_m[1])
-    if np.count_nonzero(horizontal) * voxel_m**2 < cfg.min_top_area_m2:
+    if np.count_nonzero(horizontal) < 8:
         return [part]
     z = part.points[horizontal, 2]
     hist, edges = np.histogram(z, bins=np.arange(z.min(), z.max() + 0.04, 0.02))
     h = float(edges[int(np.argmax(np.convolve(hist, np.ones(3), "same")))] + 0.01)
     cell = 0.05
+    # A top above the camera is seen from below and at its edges only, sparsely: its
+    # cells are closed over gaps of up to 15 cm before its area is measured.
     footprint = _largest_region(part.points[horizontal & (np.abs(part.points[:, 2] - h) < 0.04), :2], cell,
-                                cfg.min_top_area_m2)
+                                cfg.min_top_area_m2, close=cfg.top_close_cells, min_width=cfg.top_min_width_cells)
     if footprint is None:
         return [part]
     pos = unpack_keys(nodes) * voxel_m
     inside = _in_cells(pos[:, :2], footprint, cell)
-    slab = inside & (np.abs(pos[:, 2] - h) <= 0.06)
+    # The slab reaches 10 cm past the observed footprint: the top's rim, seen edge-on.
+    slab = _in_cells(pos[:, :2], _grown(footprint, 2), cell) & (np.abs(pos[:, 2] - h) <= 0.06)
     band = ~slab & (pos[:, 2] > floor + 0.25) & (pos[:, 2] < h - 0.08)
     if not band.any() or not slab.any():
         return [part]
@@ -242,17 +249,21 @@ def _graph(nodes: np.ndarray):
     return csr_matrix((data, (np.concatenate([r, c]), np.concatenate([c, r]))), shape=(n, n))
 
 
-def _largest_region(xy: np.ndarray, cell: float, min_area_m2: float) -> set[tuple[int, int]] | None:
-    """Cells (dilated by one) of the largest 8-connected region of points on a grid, or
-    None if it is smaller than ``min_area_m2``."""
+def _largest_region(xy: np.ndarray, cell: float, min_area_m2: float, close: int = 0,
+                    min_width: int = 0) -> set[tuple[int, int]] | None:
+    """Cells (dilated by one) of the largest 8-connected region of points on a grid, after
+    a morphological closing by ``close`` cells, or None if it is smaller than ``min_area_m2``
+    or nowhere ``min_width`` cells wide (odd)."""
     from scipy import ndimage
 
     if len(xy) == 0:
         return None
     ij = np.floor(xy / cell).astype(np.int64)
-    lo = ij.min(0) - 1
-    grid = np.zeros(tuple(ij.max(0) - lo + 2), bool)
+    lo = ij.min(0) - 1 - close
+    grid = np.zeros(tuple(ij.max(0) - lo + 2 + close), bool)
     grid[tuple((ij - lo).T)] = True
+    if close:
+        grid = ndimage.binary_closing(grid, structure=np.ones((3, 3), bool), iterations=close)
     labels, n = ndimage.label(grid, structure=np.ones((3, 3), bool))
     if n == 0:
         return None
@@ -260,8 +271,16 @@ def _largest_region(xy: np.ndarray, cell: float, min_area_m2: float) -> set[tupl
     best = int(np.argmax(sizes)) + 1
     if sizes[best - 1] * cell * cell < min_area_m2:
         return None
+    if min_width and not ndimage.binary_erosion(labels == best, structure=np.ones((3, 3), bool),
+                                                iterations=(min_width - 1) // 2).any():
+        return None  # a strip (the top of a sofa's back and arms), not a plate
     region = ndimage.binary_dilation(labels == best, structure=np.ones((3, 3), bool))
     return {(int(i + lo[0]), int(j + lo[1])) for i, j in zip(*np.nonzero(region), strict=True)}
+
+
+def _grown(cells: set[tuple[int, int]], n: int) -> set[tuple[int, int]]:
+    """``cells`` and every cell within ``n`` cells of one (8-connected)."""
+    return {(i + di, j + dj) for i, j in cells for di in range(-n, n + 1) for dj in range(-n, n + 1)}
 
 
 def _in_cells(xy: np.ndarray, cells: set[tuple[int, int]], cell: float) -> np.ndarray:
