@@ -11,7 +11,7 @@ segmentation oracle) run on --ablation-scenes.
 
     .venv/bin/python benchmarks/accuracy.py [--split in_library|unseen|both]
         [--scenes small_office hallway lounge] [--seeds 0 1 2] [--stride 1]
-        [--ablation-scenes small_office] [--quick] [--ray [--address auto|ray://HOST:10001]]
+        [--variants full "odometry drift" refined] [--ablation-scenes small_office] [--ablations "no settling"] [--quick] [--reuse-runs] [--ray [--address auto|ray://HOST:10001]]
 
 ``--split`` picks the scene kinds (``assetmap.synth.splits``): ``in_library`` (the
 built-in scenes), ``unseen`` (furnished only with models outside the library) or
@@ -45,6 +45,8 @@ from assetmap.synth.splits import SPLITS, kinds_of, split_of
 HERE = Path(__file__).parent
 OUT = HERE / "results"
 CACHE = HERE / ".cache"
+MAIN_VARIANTS = ("full", "odometry drift", "refined")
+ABLATIONS = ("no re-ranking", "no reconciliation", "no settling", "oracle segmenter")
 
 
 def variant_config(name: str) -> MapperConfig:
@@ -77,35 +79,51 @@ def sequence(scene: str, seed: int, frames: int | None) -> Path:
     return out
 
 
-def run_one(library: AssetLibrary, seq: Path, variant: str, stride: int) -> tuple[dict, dict]:
+def run_one(library: AssetLibrary, seq: Path, variant: str, stride: int, reuse: bool = False) -> tuple[dict, dict]:
+    """Map ``seq`` with ``variant`` and evaluate it; with ``reuse``, a finished run of the
+    same config in the cache is evaluated instead of mapped again."""
+    from assetmap.types import SceneMap
+
     cfg = variant_config(variant)
     out = CACHE / "runs" / variant.replace(" ", "_") / f"{seq.name}_s{stride}"
-    t = time.perf_counter()
-    poses = "recorded" if variant in ("odometry drift", "refined") else "ground_truth"
-    result = run_sequence(FolderSource(seq, stride=stride, poses=poses), library, cfg, out)
-    wall = time.perf_counter() - t
-    physics = result.scene.metadata.get("settling") or None
-    ev, _, _ = evaluate_map(result.scene, seq)
+    if reuse and finished_with(out, cfg):
+        scene, timings = SceneMap.load(out / "map.json"), json.loads((out / "timings.json").read_text())
+        wall = timings["wall_s"]
+    else:
+        t = time.perf_counter()
+        poses = "recorded" if variant in ("odometry drift", "refined") else "ground_truth"
+        result = run_sequence(FolderSource(seq, stride=stride, poses=poses), library, cfg, out)
+        wall, scene, timings = time.perf_counter() - t, result.scene, result.timings
+    physics = scene.metadata.get("settling") or None
+    ev, _, _ = evaluate_map(scene, seq)
     d = ev.to_dict()
-    info = {"wall_s": wall, "frames": result.timings["frames"], "objects": len(result.scene.objects),
-            "per_frame_s": result.timings["end_to_end_per_frame"]["mean_s"],
+    info = {"wall_s": wall, "frames": timings["frames"], "objects": len(scene.objects),
+            "per_frame_s": timings["end_to_end_per_frame"]["mean_s"],
             "at_rest": None if physics is None else physics.get("at_rest")}
     return d, info
 
 
-def run_in_task(lib_dir: Path, seq: Path, variant: str, stride: int) -> tuple[dict, dict]:
+def finished_with(out: Path, cfg: MapperConfig) -> bool:
+    """A run folder holding a finished run (map, report, timings, no checkpoint) of ``cfg``."""
+    if not all((out / n).is_file() for n in ("map.json", "report.json", "timings.json", "config.json")) \
+            or (out / "checkpoint.npz").exists():
+        return False
+    return json.loads((out / "config.json").read_text()) == json.loads(json.dumps(cfg.to_dict()))
+
+
+def run_in_task(lib_dir: Path, seq: Path, variant: str, stride: int, reuse: bool = False) -> tuple[dict, dict]:
     """``run_one`` in a Ray task: the library travels as its folder, not as an object."""
-    return run_one(AssetLibrary.load(lib_dir), seq, variant, stride)
+    return run_one(AssetLibrary.load(lib_dir), seq, variant, stride, reuse)
 
 
 def run_all(library: AssetLibrary, runs: list[tuple[Path, str]], stride: int, ray_address: str | None,
-            use_ray: bool) -> list[tuple[dict, dict]]:
+            use_ray: bool, reuse: bool = False) -> list[tuple[dict, dict]]:
     """``run_one`` over ``runs`` ((sequence, variant) pairs), in this process or as Ray tasks."""
     if not use_ray:
         out = []
         for seq, variant in runs:
             print(f"{seq.name}: {variant} ...", flush=True)
-            out.append(run_one(library, seq, variant, stride))
+            out.append(run_one(library, seq, variant, stride, reuse))
         return out
     from assetmap.batch.cluster import RayConfig, ray_session
     from assetmap.retrieval.embedder import make_embedder
@@ -115,7 +133,7 @@ def run_all(library: AssetLibrary, runs: list[tuple[Path, str]], stride: int, ra
     ray_config = RayConfig(address=ray_address)
     with ray_session(ray_config) as ray:
         task = ray.remote(run_in_task).options(**ray_config.task_options())
-        refs = [task.remote(library.root.resolve(), seq.resolve(), variant, stride) for seq, variant in runs]
+        refs = [task.remote(library.root.resolve(), seq.resolve(), variant, stride, reuse) for seq, variant in runs]
         print(f"{len(refs)} runs as Ray tasks on {ray.cluster_resources().get('CPU', 0):g} CPUs", flush=True)
         return ray.get(refs)
 
@@ -127,8 +145,15 @@ def main() -> None:
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     ap.add_argument("--stride", type=int, default=1, help="use every N-th frame of each sequence")
     ap.add_argument("--frames", type=int, default=None, help="frames per synthetic sequence (default: scene's)")
+    ap.add_argument("--variants", nargs="+", default=list(MAIN_VARIANTS), choices=MAIN_VARIANTS,
+                    help="main rows to map on every scene (default: all three)")
     ap.add_argument("--ablation-scenes", nargs="*", default=["small_office"])
+    ap.add_argument("--ablations", nargs="*", default=list(ABLATIONS), choices=ABLATIONS,
+                    help="ablation rows to map on --ablation-scenes (default: all four)")
     ap.add_argument("--quick", action="store_true", help="one seed, small office only, stride 2")
+    ap.add_argument("--reuse-runs", action="store_true",
+                    help="evaluate the finished runs of the same config in benchmarks/.cache/runs instead of "
+                         "mapping them again (a sweep resumed; clear the cache after changing the code)")
     ap.add_argument("--ray", action="store_true", help="map the runs as Ray tasks")
     ap.add_argument("--address", default=None, help="Ray cluster (default: a local Ray in this process)")
     args = ap.parse_args()
@@ -142,13 +167,12 @@ def main() -> None:
 
     runs: dict[str, dict[str, list]] = {}
     infos: dict[str, dict[str, list]] = {}
-    plan = [(s, v) for v in ("full", "odometry drift", "refined") for s in args.scenes]
-    plan += [(s, v) for s in args.ablation_scenes
-             for v in ("no re-ranking", "no reconciliation", "no settling", "oracle segmenter")]
+    plan = [(s, v) for v in args.variants for s in args.scenes]
+    plan += [(s, v) for s in args.ablation_scenes for v in args.ablations]
     items = [(scene, seed, variant) for scene, variant in plan for seed in args.seeds]
     seqs = [sequence(scene, seed, args.frames) for scene, seed, _ in items]
     results = run_all(library, [(q, v) for q, (_, _, v) in zip(seqs, items, strict=True)], args.stride,
-                      args.address, args.ray)
+                      args.address, args.ray, args.reuse_runs)
     for (scene, seed, variant), (d, info) in zip(items, results, strict=True):
         print(f"{scene} seed {seed}: {variant}", flush=True)
         runs.setdefault(variant, {}).setdefault(scene, []).append(d)
