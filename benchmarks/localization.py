@@ -246,7 +246,8 @@ def main() -> None:
     ap.add_argument("--stride", type=int, default=2)
     ap.add_argument("--no-cabinet", action="store_true")
     ap.add_argument("--drift-seeds", nargs="+", type=int, default=[0, 1, 2])
-    ap.add_argument("--loops", action="store_true", help="also map the synthetic sequences with loop closure on")
+    ap.add_argument("--loops", nargs="*", default=None, metavar="SCENE",
+                    help="also map the synthetic sequences of these scenes (all, with no names) with loop closure on")
     ap.add_argument("--reuse-accuracy", action="store_true",
                     help="score the refined runs benchmarks/accuracy.py made (same stride) instead of mapping again")
     args = ap.parse_args()
@@ -256,7 +257,8 @@ def main() -> None:
     for scene in args.scenes:
         for seed in args.seeds:
             print(f"{scene} seed {seed} ...", flush=True)
-            for loops in (False, True) if args.loops else (False,):
+            with_loops = args.loops is not None and (not args.loops or scene in args.loops)
+            for loops in (False, True) if with_loops else (False,):
                 r = synthetic(library, scene, seed, args.stride, args.reuse_accuracy, loops)
                 rows.append(r)
                 print(f"  loops {loops}: ATE odometry {r['odometry']['ate_rmse_m']:.3f} m, refined "
