@@ -39,6 +39,13 @@ def test_jobs_are_named_after_their_sequences_and_clashes_are_refused(tmp_path, 
     with pytest.raises(ValueError, match="no sequences"):
         make_jobs([], library_dir, tmp_path / "out")
     assert jobs[0].poses == "refined"  # as `assetmap run`
+    from assetmap.batch.sequences import run_batch
+    from assetmap.config import MapperConfig
+
+    grow = MapperConfig()
+    grow.growth.enabled = True
+    with pytest.raises(ValueError, match="growth is not supported"):
+        run_batch(jobs, grow)
     with pytest.raises(ValueError, match="--poses"):
         make_jobs([a], library_dir, tmp_path / "out", poses="odometry")
 

@@ -36,6 +36,7 @@ log = logging.getLogger(__name__)
 
 LIVE_DROPPED = "live: dropped, the mapper was behind"
 
+
 @dataclass
 class RunResult:
     scene: SceneMap

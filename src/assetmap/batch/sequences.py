@@ -111,6 +111,13 @@ def is_finished(run_dir: str | Path) -> bool:
         and not (run_dir / checkpoint.NAME).exists()
 
 
+def refuse_growth(config: MapperConfig) -> None:
+    """A batch does not grow its library: its tasks would write one library at once."""
+    if config.growth.enabled:
+        raise ValueError("batch: library growth is not supported (the tasks would write one library at once); "
+                         "grow it with `assetmap run --grow`, then batch with the grown library")
+
+
 def map_sequence(job: SequenceJob, config: MapperConfig,
                  on_frame: Callable[[FrameReport], None] | None = None,
                  on_open: Callable[[int], None] | None = None) -> dict[str, Any]:
@@ -136,6 +143,7 @@ def map_sequence(job: SequenceJob, config: MapperConfig,
     from assetmap.retrieval.index import Retriever
 
     t0 = time.perf_counter()
+    refuse_growth(config)
     config = copy.deepcopy(config)
     config.localization.enabled = job.poses == "refined"
     if job.poses in ("refined", "recorded"):
@@ -149,10 +157,6 @@ def map_sequence(job: SequenceJob, config: MapperConfig,
     library = AssetLibrary.load(job.assets)
     context = backends.BuildContext(library=library, sequence_dir=job.sequence,
                                     run={"sequence": str(job.sequence), "out": str(job.out)})
-    if config.growth.enabled:
-        from assetmap.growth.observation import frame_reader_for
-
-        context.frame_reader = frame_reader_for(source)
     embedder = backends.build("embedder", config.retrieval.embedder, config, context)
     retriever = Retriever.for_library(library, embedder, config=config.retrieval.index)
     mapper = Mapper(config, library, context, retriever=retriever)
@@ -261,6 +265,8 @@ def run_batch(jobs: Sequence[SequenceJob], config: MapperConfig, ray_config: Ray
     from assetmap.assets.library import AssetLibrary
     from assetmap.batch.cluster import import_ray
     from assetmap.batch.index import ray_embed_assets
+
+    refuse_growth(config)
     from assetmap.retrieval.index import AssetIndex
 
     ray_config = ray_config or RayConfig()
