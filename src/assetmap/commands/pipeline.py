@@ -202,7 +202,8 @@ def _print_run_summary(result) -> None:
     for k, v in sorted(counts.items()):
         table.add_row(k, str(v))
     console.print(table)
-    console.print(f"{t['frames']} frames, {t['end_to_end_per_frame']['mean_s'] * 1000:.0f} ms per frame end to end")
+    console.print(f"{t['frames']} frames, {t['end_to_end_per_frame']['mean_s'] * 1000:.0f} ms per frame end to end"
+                  + (" (wall time: the waits for frames to arrive included)" if "live" in t else ""))
     if "live" in t:
         lv, lat = t["live"], t["live"]["latency"]
         console.print(f"live: {lv['frames_mapped']} of {lv['frames_offered']} frames mapped, {lv['frames_dropped']} "
