@@ -32,6 +32,7 @@ from assetmap import checkpoint
 from assetmap.batch.cluster import RayConfig
 from assetmap.config import MapperConfig
 from assetmap.io.atomic import read_json, write_json
+from assetmap.io.open import POSES
 from assetmap.stages.contracts import FrameReport
 
 log = logging.getLogger(__name__)
@@ -77,7 +78,7 @@ def make_jobs(sequences: Sequence[str | Path], assets: str | Path, out_dir: str 
     """
     if not sequences:
         raise ValueError("batch: no sequences given")
-    if poses not in ("refined", "recorded", "ground_truth"):
+    if poses not in POSES:
         raise ValueError(f"batch: --poses must be refined, recorded or ground_truth, got {poses!r}")
     assets = Path(assets).resolve()
     if not (assets / "catalog.json").is_file():
@@ -123,8 +124,8 @@ def map_sequence(job: SequenceJob, config: MapperConfig,
                  on_open: Callable[[int], None] | None = None) -> dict[str, Any]:
     """Map one sequence into ``job.out`` as ``assetmap run`` does, without the progress bar.
 
-    Mirrors ``commands.pipeline.run_with_progress``: open the source (``--poses
-    ground_truth`` through ``FolderSource``), load the library and its cached retrieval
+    Mirrors ``commands.pipeline.run_with_progress``: open the source
+    (``io.open.open_posed_source``), load the library and its cached retrieval
     index (with the config's embedder backend), build the ``Mapper``,
     :func:`~assetmap.pipeline.run_sequence`. A run folder
     holding a checkpoint is resumed from it when ``job.resume`` (the checkpoint must
@@ -136,22 +137,16 @@ def map_sequence(job: SequenceJob, config: MapperConfig,
     """
     from assetmap import backends
     from assetmap.assets.library import AssetLibrary
-    from assetmap.io.folder import FolderSource
-    from assetmap.io.open import open_source
+    from assetmap.io.open import open_posed_source
     from assetmap.mapper import Mapper
     from assetmap.pipeline import run_sequence
     from assetmap.retrieval.index import Retriever
 
     t0 = time.perf_counter()
     refuse_growth(config)
+    source = open_posed_source(job.sequence, job.poses, job.format, job.stride, job.max_frames)
     config = copy.deepcopy(config)
     config.localization.enabled = job.poses == "refined"
-    if job.poses in ("refined", "recorded"):
-        source = open_source(job.sequence, format=job.format, stride=job.stride, max_frames=job.max_frames)
-    else:
-        if job.format not in ("auto", "folder"):
-            raise ValueError(f"{job.sequence}: --poses {job.poses} needs a sequence folder, not --format {job.format}")
-        source = FolderSource(job.sequence, stride=job.stride, max_frames=job.max_frames, poses=job.poses)
     if on_open is not None:
         on_open(len(source))
     library = AssetLibrary.load(job.assets)
@@ -265,9 +260,9 @@ def run_batch(jobs: Sequence[SequenceJob], config: MapperConfig, ray_config: Ray
     from assetmap.assets.library import AssetLibrary
     from assetmap.batch.cluster import import_ray
     from assetmap.batch.index import ray_embed_assets
+    from assetmap.retrieval.index import AssetIndex
 
     refuse_growth(config)
-    from assetmap.retrieval.index import AssetIndex
 
     ray_config = ray_config or RayConfig()
     if not jobs:

@@ -149,24 +149,13 @@ def run_with_progress(sequence: Path, assets: Path, out: Path, cfg, fmt: str = "
     from assetmap import backends
     from assetmap.assets.library import AssetLibrary
     from assetmap.console import console, progress
-    from assetmap.io.open import open_source
+    from assetmap.io.open import open_posed_source
     from assetmap.mapper import Mapper
     from assetmap.pipeline import run_sequence
     from assetmap.retrieval.index import Retriever
 
-    if poses not in ("refined", "recorded", "ground_truth"):
-        raise ValueError(f"--poses must be refined, recorded or ground_truth, got {poses!r}")
+    source = open_posed_source(sequence, poses, fmt, stride, max_frames, allow_incomplete)
     cfg.localization.enabled = poses == "refined"
-    if poses in ("refined", "recorded"):
-        source = open_source(sequence, format=fmt, stride=stride, max_frames=max_frames,
-                             allow_incomplete=allow_incomplete)
-    else:
-        from assetmap.io.folder import FolderSource
-
-        if fmt not in ("auto", "folder"):
-            raise ValueError(f"--poses {poses} needs a sequence folder, not --format {fmt}")
-        source = FolderSource(sequence, stride=stride, max_frames=max_frames, poses=poses,
-                              allow_incomplete=allow_incomplete)
     library = AssetLibrary.load(assets)
     context = backends.BuildContext(library=library, sequence_dir=Path(sequence),
                                     run={"sequence": str(Path(sequence).resolve()), "out": str(Path(out).resolve())})

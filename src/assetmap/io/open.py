@@ -26,16 +26,22 @@ from assetmap.io.units import DEPTH_MEDIAN_MAX_M, DEPTH_MEDIAN_MIN_M, check_dept
 log = logging.getLogger(__name__)
 
 FORMATS = ("auto", "folder", "tum", "scannet", "7scenes", "rosbag", "realsense")
+POSES = ("refined", "recorded", "ground_truth")
+"""``--poses`` of ``run`` and ``batch``: the recorded poses refined against the map (the
+caller turns on ``MapperConfig.localization``), as recorded, or a sequence folder's
+``gt/poses.json``."""
 
 __all__ = [
     "DEPTH_MEDIAN_MAX_M",
     "DEPTH_MEDIAN_MIN_M",
     "FORMATS",
+    "POSES",
     "associate_stamps",
     "check_depth_units",
     "detect_format",
     "interpolate_pose",
     "open_image",
+    "open_posed_source",
     "open_source",
     "read_depth_png",
     "read_rgb",
@@ -99,6 +105,27 @@ def open_source(
         opts.setdefault("layout", "realsense")
     return RosbagSource(path, stride=stride, max_frames=max_frames, **opts)
 
+
+
+def open_posed_source(path: str | Path, poses: str, format: str = "auto", stride: int = 1,
+                      max_frames: int | None = None, allow_incomplete: bool = False) -> FrameSource:
+    """``open_source`` with the poses ``run --poses`` names (one of ``POSES``):
+    ``refined`` and ``recorded`` read the recording's own poses, ``ground_truth`` a
+    sequence folder's ``gt/poses.json``.
+
+    Raises:
+        ValueError: an unknown ``poses``, or ``ground_truth`` with another format.
+    """
+    if poses not in POSES:
+        raise ValueError(f"--poses must be refined, recorded or ground_truth, got {poses!r}")
+    if poses != "ground_truth":
+        return open_source(path, format=format, stride=stride, max_frames=max_frames,
+                           allow_incomplete=allow_incomplete)
+    from assetmap.io.folder import FolderSource
+
+    if format not in ("auto", "folder"):
+        raise ValueError(f"{path}: --poses {poses} needs a sequence folder, not --format {format}")
+    return FolderSource(path, stride=stride, max_frames=max_frames, poses=poses, allow_incomplete=allow_incomplete)
 
 def detect_format(path: str | Path) -> str:
     """Name the format of ``path`` from the files it holds (see ``FORMATS``).
