@@ -6,7 +6,8 @@ overhead, and the projection of a 100,000-asset index build on a cluster.
    (a local Ray with all CPUs, one CPU per task); wall times of the commands, and whether
    the batch's map.json files equal the serial ones byte for byte.
 2. Start-up overhead: ``assetmap batch`` of one short sequence minus ``assetmap run`` of
-   it (medians over ``--repeats``), and ``ray.init`` + ``ray.shutdown`` alone.
+   it (medians over ``--repeats``), ``ray.init`` + ``ray.shutdown`` alone, and the same
+   batch joining a Ray already running (``ray start --head``, ``--address auto``).
 3. Index build: core-seconds per asset (render 8 views + embed) measured inside 1-CPU Ray
    tasks on the procedural library, on the 92 third-party furniture models of
    ``shared/data/furniture`` and on an 82k-face mesh; the sharded build's wall time and
@@ -116,9 +117,23 @@ def bench_startup(lib: Path, seq: Path, repeats: int) -> dict:
         with ray_session(RayConfig()):
             pass
         inits.append(time.perf_counter() - t)
+    # The same batch of one on a Ray that is already running (`ray start --head`, joined
+    # with --address auto): what a machine that maps recordings all day pays per batch.
+    ray_bin = str(Path(sys.executable).with_name("ray"))
+    subprocess.run([ray_bin, "start", "--head", f"--num-cpus={os.cpu_count()}", "--include-dashboard=false",
+                    "--disable-usage-stats"], check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    joined = []
+    try:
+        for i in range(repeats):
+            joined.append(timed([ASSETMAP, "batch", str(seq), "--assets", str(lib), "--out",
+                                 str(CACHE / "startup" / f"joined{i}"), "--force", "--address", "auto"]))
+    finally:
+        subprocess.run([ray_bin, "stop"], check=False, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     return {"run_s": runs, "batch_s": batches,
             "overhead_s": statistics.median(batches) - statistics.median(runs),
-            "ray_init_shutdown_s": inits, "loadavg": {"before": load_before, "after": loadavg()}}
+            "ray_init_shutdown_s": inits, "batch_joined_s": joined,
+            "overhead_joined_s": statistics.median(joined) - statistics.median(runs),
+            "loadavg": {"before": load_before, "after": loadavg()}}
 
 
 def furniture_library() -> AssetLibrary:
@@ -280,6 +295,9 @@ def markdown(r: dict) -> str:
         s = r["startup"]
         lines.append(f"| Ray start-up overhead, local batch of 1 | {s['overhead_s']:.1f} s (ray.init + shutdown "
                      f"alone {statistics.median(s['ray_init_shutdown_s']):.1f} s) | < 5 s | {s['loadavg']['before']} |")
+        if "overhead_joined_s" in s:
+            lines.append(f"| the same on a running Ray (`ray start --head`, `--address auto`) | "
+                         f"{s['overhead_joined_s']:.1f} s | | {s['loadavg']['after']} |")
     if "index" in r:
         ix = r["index"]
         for name, p in ix["projection"].items():

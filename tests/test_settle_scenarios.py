@@ -291,6 +291,26 @@ def test_observed_points_hold_the_better_seen_object(library, place, cfg, collid
         _assert_plausible(r)
 
 
+def test_of_two_objects_fitted_to_one_slot_the_one_its_points_lie_on_is_kept(library, place, cfg, colliders):
+    # A sofa and a monitor explain one slot (they share its points, which are the sofa's
+    # surface); the monitor stands deep inside the seat, beyond the cap. The monitor has
+    # the higher confidence, but the points lie on the sofa.
+    sofa = place(0, "sofa_01", 0.0, 0.0, confidence=0.6)
+    monitor = place(1, "monitor_01", 0.1, 0.2, confidence=1.0)
+    surface, _ = trimesh.sample.sample_surface(library.mesh("sofa_01"), 1500, seed=2)
+    points = {0: surface, 1: surface}
+    result = settle(SceneMap([sofa, monitor]), library.mesh, cfg, colliders=colliders, object_points=points)
+
+    assert result.before.max_penetration_m > 0.1
+    # Exact distances: every point on the 2.3 m sofa counts as explained (3,000 surface
+    # samples on it lie about 4 cm apart, which left most of them "unexplained").
+    assert result.record(0).points_fit_before == pytest.approx(1.0)
+    assert result.record(1).points_fit_before < 0.3
+    assert result.record(1).status == Status.DROPPED and "object 0" in result.record(1).reason
+    assert [o.object_id for o in result.scene_map.objects] == [0]
+    _assert_plausible(result)
+
+
 def test_written_usd_is_at_rest_when_simulated_from_usd_alone(library, place, cfg, colliders, tmp_path):
     pytest.importorskip("pxr")
     from assetmap.export.usd import load_map_usd, write_map_usd

@@ -101,7 +101,7 @@ class SettleConfig:
     observed surfaces."""
     yield_ratio: float = 2.0
     """Of two objects in contact, one with this many times the other's evidence
-    (confidence x observed points) does not move unless the other cannot."""
+    (confidence x observed points its surface explains) does not move unless the other cannot."""
     max_points: int = 400
     """Observed points per object used for the soft constraint (evenly subsampled)."""
     duplicate_overlap: float = 0.5
@@ -127,8 +127,6 @@ class SettleConfig:
     """A wall is ignored for an object when more than this fraction of the object's
     observed points lie ``points_fit_m`` or more behind it: the camera saw through the
     wall there, so the wall estimate is wrong, not the object."""
-    fit_samples: int = 3000
-    """Surface samples per asset for measuring how well an object explains its points."""
     drop_unresolved: bool = True
     """Drop objects that cannot be settled within the caps (after re-ranking found no
     better candidate); False keeps them at their pre-settling pose."""

@@ -467,7 +467,7 @@ class _Settler:
         self.colliders = colliders
         self.physics = physics
         self._samples: dict[str, np.ndarray] = {}
-        self._fit_trees: dict[tuple[str, tuple[float, ...]], Any] = {}
+        self._fit_scenes: dict[tuple[str, tuple[float, ...]], Any] = {}
 
     def settings(self) -> SolverSettings:
         c = self.cfg
@@ -484,30 +484,40 @@ class _Settler:
         return self._samples[obj.asset_id] * obj.scale
 
     def points_fit(self, obj: MapObject, T: np.ndarray, points: np.ndarray | None) -> float | None:
-        """Fraction of ``points`` (world) within ``points_fit_m`` of the object's surface at T."""
+        """Fraction of ``points`` (world) within ``points_fit_m`` of the object's surface at T
+        (exact point-to-triangle distances: surface samples would leave a large sofa's
+        points centimetres from the nearest sample)."""
         if points is None or not len(points):
             return None
-        from scipy.spatial import cKDTree
+        import open3d as o3d
 
         key = (obj.asset_id, tuple(np.round(obj.scale, 6)))
-        if key not in self._fit_trees:
+        if key not in self._fit_scenes:
             mesh = object_mesh(self.mesh_for, obj)
-            samples, _ = trimesh.sample.sample_surface(mesh, self.cfg.fit_samples, seed=0)
-            self._fit_trees[key] = cKDTree(np.asarray(samples, dtype=np.float64) * obj.scale)
-        local = (points - T[:3, 3]) @ T[:3, :3]
-        d, _ = self._fit_trees[key].query(local, distance_upper_bound=self.cfg.points_fit_m)
-        return float(np.mean(np.isfinite(d)))
+            scene = o3d.t.geometry.RaycastingScene()
+            scene.add_triangles(np.asarray(mesh.vertices * obj.scale, np.float32),
+                                np.asarray(mesh.faces, np.uint32))
+            self._fit_scenes[key] = scene
+        local = ((points - T[:3, 3]) @ T[:3, :3]).astype(np.float32)
+        d = self._fit_scenes[key].compute_distance(o3d.core.Tensor(local)).numpy()
+        return float(np.mean(d <= self.cfg.points_fit_m))
 
     def box(self, obj: MapObject, T: np.ndarray) -> OrientedBox:
         return object_box(object_mesh(self.mesh_for, obj), T, obj.scale)
 
     # -- decisions ---------------------------------------------------------------------
 
-    @staticmethod
-    def evidence(obj: MapObject, points: np.ndarray | None, body: RigidBody) -> tuple[float, float, float, int]:
-        """Sort key: more evidence first kept (confidence x observed points, then
-        confidence, then mass); ties to the lower id."""
-        n = len(points) if points is not None else int(obj.provenance.get("n_points", 0) or 0)
+    def evidence(self, obj: MapObject, points: np.ndarray | None, body: RigidBody) -> tuple[float, float, float, int]:
+        """Sort key: more evidence first kept (confidence x the observed points its
+        surface explains at its pose, then confidence, then mass); ties to the lower id.
+
+        Explained points, not observed ones: two objects fitted to one slot share its
+        points, and the one whose surface lies on them is the better explanation.
+        """
+        if points is not None and len(points):
+            n = len(points) * (self.points_fit(obj, body.T_world_object, _subsample(points, self.cfg.max_points)) or 0.0)
+        else:
+            n = int(obj.provenance.get("n_points", 0) or 0)
         return (float(obj.confidence) * n, float(obj.confidence), float(body.mass_kg), -obj.object_id)
 
     def duplicates(self, objects: list[MapObject], rank: dict[int, tuple]) -> dict[int, str]:

@@ -15,7 +15,7 @@ Given bodies at their pre-settling poses, a live contact-query scene
    bodies by their motion metrics (mass, yaw inertia, and the soft constraint of their
    observed points), and includes the yaw the contact's lever arm asks for (a
    position-based-dynamics step: the correction of least metric norm). When one body
-   has ``yield_ratio`` times the other's evidence (observed points x confidence), the
+   has ``yield_ratio`` times the other's evidence (explained observed points x confidence), the
    other takes the whole correction, unless it cannot move. Walls push only towards
    their room side. A static or held body does not move.
 3. **Caps.** A body whose motion reaches the translation or yaw cap stops there (it
@@ -67,7 +67,7 @@ class SolverBody:
             put on its support.
         static: of a static category (a door, which sits in a wall: no wall contact).
         ignored_structure: indices of structure elements it does not collide with.
-        evidence: how well observed it is (confidence x observed points; 0: unknown).
+        evidence: how well observed it is (confidence x observed points it explains; 0: unknown).
     """
 
     key: int
