@@ -47,7 +47,7 @@ def test_map_finds_the_objects(scene, library, synth_sequence, tmp_path):
 # Issue 10's first bar on the unseen split: furniture that is not in the library (held-out
 # families and sizes, third-party CAD models), rooms never tuned on. Measured on seed 0
 # (benchmarks/accuracy.py --split unseen, 2026-12-23, docs/benchmark-splits.md): strict F1
-# 0.82 / 0.71 / 0.52 and mIOU 0.75 / 0.68 / 0.63 (office, lounge, suite).
+# 0.82 / 0.71 / 0.58 and mIOU 0.75 / 0.68 / 0.70 (office, lounge, suite).
 UNSEEN_FIRST_BAR = {"strict_f1": 0.5, "miou": 0.4}
 
 
