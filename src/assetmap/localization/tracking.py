@@ -336,7 +336,7 @@ def align(points_cam: np.ndarray, model: SurfaceModel, planes: list[PlaneLandmar
 def _nearest(tree, p: np.ndarray, max_distance: float) -> tuple[np.ndarray, np.ndarray]:
     """Indices of the points ``p`` with a model point within ``max_distance`` and, for
     each, the nearest model point's index."""
-    d, j = tree.query(p, distance_upper_bound=max_distance, workers=-1)  # the frame loop waits on it: all cores
+    d, j = tree.query(p, distance_upper_bound=max_distance)
     sel = np.flatnonzero(np.isfinite(d))
     return sel, j[sel]
 
