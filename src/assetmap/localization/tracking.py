@@ -47,8 +47,10 @@ class TrackingConfig:
     roll, pitch and height, as legged and wheeled robots' odometry does); full: 6-DoF."""
     point_stride: int = 8
     """Frame pixels taken as points: every point_stride-th in both directions ..."""
-    max_points: int = 3000
-    """... thinned evenly to at most this many."""
+    max_points: int = 2000
+    """... thinned evenly to at most this many (the model's information is capped at
+    ``max_effective_points`` anyway; 2,000 instead of 3,000 cut the refinement from 32 to
+    24 ms per frame on the hallway)."""
     iterations: int = 10
     """Gauss-Newton iterations at most."""
     distances_m: tuple[float, ...] = (0.08, 0.05, 0.04, 0.03)
