@@ -32,7 +32,7 @@ from assetmap import checkpoint
 from assetmap.batch.cluster import RayConfig
 from assetmap.config import MapperConfig
 from assetmap.io.atomic import read_json, write_json
-from assetmap.io.open import POSES
+from assetmap.io.open import check_poses
 from assetmap.stages.contracts import FrameReport
 
 log = logging.getLogger(__name__)
@@ -78,8 +78,7 @@ def make_jobs(sequences: Sequence[str | Path], assets: str | Path, out_dir: str 
     """
     if not sequences:
         raise ValueError("batch: no sequences given")
-    if poses not in POSES:
-        raise ValueError(f"batch: --poses must be refined, recorded or ground_truth, got {poses!r}")
+    check_poses(poses, "batch: ")
     assets = Path(assets).resolve()
     if not (assets / "catalog.json").is_file():
         raise ValueError(f"{assets}: asset catalog not found (build one with `assetmap assets build --out {assets}`)")

@@ -37,6 +37,7 @@ __all__ = [
     "FORMATS",
     "POSES",
     "associate_stamps",
+    "check_poses",
     "check_depth_units",
     "detect_format",
     "interpolate_pose",
@@ -106,7 +107,6 @@ def open_source(
     return RosbagSource(path, stride=stride, max_frames=max_frames, **opts)
 
 
-
 def open_posed_source(path: str | Path, poses: str, format: str = "auto", stride: int = 1,
                       max_frames: int | None = None, allow_incomplete: bool = False) -> FrameSource:
     """``open_source`` with the poses ``run --poses`` names (one of ``POSES``):
@@ -116,8 +116,7 @@ def open_posed_source(path: str | Path, poses: str, format: str = "auto", stride
     Raises:
         ValueError: an unknown ``poses``, or ``ground_truth`` with another format.
     """
-    if poses not in POSES:
-        raise ValueError(f"--poses must be refined, recorded or ground_truth, got {poses!r}")
+    check_poses(poses)
     if poses != "ground_truth":
         return open_source(path, format=format, stride=stride, max_frames=max_frames,
                            allow_incomplete=allow_incomplete)
@@ -126,6 +125,13 @@ def open_posed_source(path: str | Path, poses: str, format: str = "auto", stride
     if format not in ("auto", "folder"):
         raise ValueError(f"{path}: --poses {poses} needs a sequence folder, not --format {format}")
     return FolderSource(path, stride=stride, max_frames=max_frames, poses=poses, allow_incomplete=allow_incomplete)
+
+
+def check_poses(poses: str, who: str = "") -> None:
+    """ValueError unless ``poses`` is one of ``POSES`` (``who``: the message's prefix)."""
+    if poses not in POSES:
+        raise ValueError(f"{who}--poses must be refined, recorded or ground_truth, got {poses!r}")
+
 
 def detect_format(path: str | Path) -> str:
     """Name the format of ``path`` from the files it holds (see ``FORMATS``).

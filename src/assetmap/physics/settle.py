@@ -507,15 +507,18 @@ class _Settler:
 
     # -- decisions ---------------------------------------------------------------------
 
-    def evidence(self, obj: MapObject, points: np.ndarray | None, body: RigidBody) -> tuple[float, float, float, int]:
-        """Sort key: more evidence first kept (confidence x the observed points its
-        surface explains at its pose, then confidence, then mass); ties to the lower id.
+    @staticmethod
+    def evidence(obj: MapObject, points: np.ndarray | None, fit: float | None,
+                 body: RigidBody) -> tuple[float, float, float, int]:
+        """Sort key: more evidence first kept (confidence x the observed ``points`` its
+        surface explains at its pose, ``fit`` being their fraction; then confidence, then
+        mass); ties to the lower id.
 
         Explained points, not observed ones: two objects fitted to one slot share its
         points, and the one whose surface lies on them is the better explanation.
         """
-        if points is not None and len(points):
-            n = len(points) * (self.points_fit(obj, body.T_world_object, _subsample(points, self.cfg.max_points)) or 0.0)
+        if points is not None and fit is not None:
+            n = len(points) * fit
         else:
             n = int(obj.provenance.get("n_points", 0) or 0)
         return (float(obj.confidence) * n, float(obj.confidence), float(body.mass_kg), -obj.object_id)
@@ -537,10 +540,11 @@ class _Settler:
                                        f"share {share:.0%} of the smaller")
         return out
 
-    def refusal(self, obj: MapObject, T0: np.ndarray, T: np.ndarray, points: np.ndarray | None) -> str:
-        """Why a settled pose is refused ("" when accepted)."""
+    def refusal(self, obj: MapObject, T0: np.ndarray, T: np.ndarray, points: np.ndarray | None,
+                fit0: float | None) -> str:
+        """Why a settled pose is refused ("" when accepted); ``fit0`` is ``points_fit`` at T0."""
         cfg = self.cfg
-        fit0, fit1 = self.points_fit(obj, T0, points), self.points_fit(obj, T, points)
+        fit1 = self.points_fit(obj, T, points)
         if fit0 is not None and fit1 is not None and fit1 < cfg.points_kept * fit0:
             return (f"the move leaves its observed points ({fit1:.0%} within {cfg.points_fit_m * 100:.0f} cm "
                     f"of its surface, {fit0:.0%} before)")
@@ -608,7 +612,8 @@ class _Settler:
         return out
 
     def refusals(self, ids: Sequence[int], bodies: Mapping[int, RigidBody], objects: Mapping[int, MapObject],
-                 outcome: SolveOutcome, points: Mapping[int, np.ndarray | None]) -> dict[int, str]:
+                 outcome: SolveOutcome, points: Mapping[int, np.ndarray | None],
+                 fit_before: Mapping[int, float | None]) -> dict[int, str]:
         """The objects whose settled poses are refused, with the reason. Only the
         horizontal part of a motion is judged: resting on the support is physics, not a
         choice."""
@@ -620,7 +625,7 @@ class _Settler:
             turn = rotation_angle_deg(T0[:3, :3], T[:3, :3])
             if step < _MOVED_M and turn < _MOVED_DEG:
                 continue
-            why = self.refusal(objects[k], T0, T, points[k])
+            why = self.refusal(objects[k], T0, T, points[k], fit_before[k])
             if why:
                 out[k] = f"settled pose refused (a move of {step * 100:.1f} cm, {turn:.1f} deg): {why}"
         return out
@@ -640,9 +645,10 @@ class _Settler:
         objects = {o.object_id: o for o in scene_map.objects}
         ids = [o.object_id for o in scene_map.objects]
         observed = _object_points(self.object_points, self.points_world, ids)
-        rank = {k: self.evidence(objects[k], observed[k], bodies[k]) for k in ids}
         points = {k: (_subsample(v, cfg.max_points) if v is not None and len(v) else None)
                   for k, v in observed.items()}
+        fit_before = {k: self.points_fit(objects[k], bodies[k].T_world_object, points[k]) for k in ids}
+        rank = {k: self.evidence(objects[k], observed[k], fit_before[k], bodies[k]) for k in ids}
 
         duplicates = self.duplicates(scene_map.objects, rank)
         held = {k: "static category" for k in ids if bodies[k].static}
@@ -687,7 +693,8 @@ class _Settler:
                 if new:
                     unresolved.update(new)
                     continue
-                refused = self.refusals([k for k in active if k not in held], bodies, objects, outcome, points)
+                refused = self.refusals([k for k in active if k not in held], bodies, objects, outcome, points,
+                                        fit_before)
                 if refused:
                     held.update(refused)
                     continue
@@ -723,7 +730,6 @@ class _Settler:
                                          self.structure, floor_z=cfg.floor_z)
             timings.plausibility_s += time.perf_counter() - t0
         timings.solve_s = t_solve
-        fit_before = {k: self.points_fit(objects[k], bodies[k].T_world_object, points[k]) for k in ids}
         fit_after = {k: self.points_fit(objects[k], poses[k], points[k]) for k in ids}
         timings.settle_s = time.perf_counter() - t_start - timings.decomposition_s
         return _Round(poses=poses, support=support, unresolved=unresolved, duplicates=duplicates,
