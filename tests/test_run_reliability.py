@@ -157,3 +157,52 @@ def _rewrite_meta(run_dir, meta: dict) -> None:
         arrays = {k: z[k] for k in z.files}
     arrays["__state__"] = np.frombuffer(json.dumps(meta).encode(), np.uint8)
     write_npz(run_dir / "checkpoint.npz", arrays)
+
+
+def _fingerprint(sequences, library):
+    from assetmap import checkpoint
+
+    return checkpoint.RunFingerprint.of(FolderSource(sequences[0]), quick_config(), library)
+
+
+def test_the_checkpoint_thread_writes_the_state_as_it_was_when_saved(sequences, library, tmp_path, monkeypatch):
+    import threading
+
+    from assetmap import checkpoint
+
+    fp = _fingerprint(sequences, library)
+    mapped_on = threading.Event()
+    write = checkpoint.write_npz
+
+    def slow_write(path, arrays):  # a disk that only starts once the next frame has been mapped
+        assert mapped_on.wait(10)
+        return write(path, arrays)
+
+    monkeypatch.setattr(checkpoint, "write_npz", slow_write)
+    writer = checkpoint.Writer(tmp_path / "checkpoint.npz", fp)
+    tsdf = np.arange(1000, dtype=np.float32)  # the mapper's own buffer, changed by the next frames
+    writer.save(7, checkpoint.FrameDigest(), {"slots": [1, 2]}, {"fusion/tsdf": tsdf})
+    tsdf[:] = -1.0  # the next frame integrates before the thread writes
+    mapped_on.set()
+    writer.close()
+    loaded = checkpoint.load(tmp_path / "checkpoint.npz", fp)
+    assert loaded.next_frame == 7 and loaded.state == {"slots": [1, 2]}
+    assert loaded.arrays["fusion/tsdf"][-1] == 999.0 and loaded.arrays["fusion/tsdf"].dtype == np.float32
+    assert not list(tmp_path.glob(".*.tmp"))
+
+
+def test_a_failed_checkpoint_write_is_raised_by_the_next_save_or_logged_on_the_way_out(sequences, library, tmp_path,
+                                                                                       caplog):
+    from assetmap import checkpoint
+
+    fp = _fingerprint(sequences, library)
+    (tmp_path / "taken").write_text("a file where the run folder should be")
+    target = tmp_path / "taken" / "checkpoint.npz"
+    writer = checkpoint.Writer(target, fp)
+    writer.save(3, checkpoint.FrameDigest(), {}, {"a": np.zeros(3)})  # returns before the write fails
+    with pytest.raises(OSError):
+        writer.save(6, checkpoint.FrameDigest(), {}, {"a": np.zeros(3)})
+    writer.save(9, checkpoint.FrameDigest(), {}, {"a": np.zeros(3)})
+    with caplog.at_level("ERROR", logger="assetmap.checkpoint"):
+        writer.close(quiet=True)  # another error is already on its way up: this one is logged
+    assert "writing the checkpoint" in caplog.text and str(target) in caplog.text

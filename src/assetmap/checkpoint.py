@@ -13,7 +13,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import zipfile
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -22,6 +24,8 @@ import numpy as np
 
 from assetmap.io.atomic import write_npz
 from assetmap.types import Frame
+
+log = logging.getLogger(__name__)
 
 SCHEMA = "assetmap.checkpoint/2"
 NAME = "checkpoint.npz"
@@ -106,12 +110,69 @@ class Checkpoint:
 def save(path: str | Path, fingerprint: RunFingerprint, next_frame: int, frames: FrameDigest,
          state: dict[str, Any], arrays: dict[str, np.ndarray]) -> Path:
     """Write the checkpoint atomically (one file)."""
+    return write_npz(path, contents(fingerprint, next_frame, frames, state, arrays))
+
+
+def contents(fingerprint: RunFingerprint, next_frame: int, frames: FrameDigest, state: dict[str, Any],
+             arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """What :func:`save` writes: copies of ``arrays`` and the metadata, encoded now, so the
+    mapper may go on changing its own state while another thread writes them
+    (:func:`~assetmap.io.atomic.write_npz`)."""
     meta = {"schema": SCHEMA, "fingerprint": fingerprint.to_dict(), "next_frame": int(next_frame),
             "frames_digest": frames.hexdigest, "state": state}
     blob = json.dumps(meta, allow_nan=False).encode()  # fails before anything is written
     if _STATE_KEY in arrays:
         raise ValueError(f"checkpoint: array name {_STATE_KEY!r} is reserved")
-    return write_npz(path, {**arrays, _STATE_KEY: np.frombuffer(blob, np.uint8)})
+    return {**{k: np.array(v, copy=True) for k, v in arrays.items()}, _STATE_KEY: np.frombuffer(blob, np.uint8)}
+
+
+class Writer:
+    """Writes a run's checkpoints on one background thread, so the frame loop does not wait
+    for the compression and the disk (about 1 s for a world volume of 80 MB on 2 cores;
+    zlib lets the other core do it).
+
+    The arrays are copied and the state encoded when :meth:`save` is called, so the
+    mapper goes on at once. One write at a time: :meth:`save` first waits for the last
+    one, and raises its error. Every file is still committed atomically: a run killed
+    mid-write keeps its previous checkpoint.
+    """
+
+    def __init__(self, path: str | Path, fingerprint: RunFingerprint):
+        self.path = Path(path)
+        self.fingerprint = fingerprint
+        self._pool: ThreadPoolExecutor | None = None
+        self._pending: Future | None = None
+
+    def save(self, next_frame: int, frames: FrameDigest, state: dict[str, Any], arrays: dict[str, np.ndarray],
+             wait: bool = False) -> None:
+        """Start writing a checkpoint (``wait``: and return once it is on disk)."""
+        self.wait()
+        data = contents(self.fingerprint, next_frame, frames, state, arrays)
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="checkpoint")
+        self._pending = self._pool.submit(write_npz, self.path, data)
+        if wait:
+            self.wait()
+
+    def wait(self) -> None:
+        """Return once the last checkpoint saved is on disk; raise its write's error."""
+        pending, self._pending = self._pending, None
+        if pending is not None:
+            pending.result()
+
+    def close(self, quiet: bool = False) -> None:
+        """Wait for the last write and stop the thread (``quiet``: log a failed write
+        instead of raising it, while another error is on its way up)."""
+        try:
+            self.wait()
+        except Exception as e:
+            if not quiet:
+                raise
+            log.error("writing the checkpoint %s failed: %s", self.path, e)
+        finally:
+            if self._pool is not None:
+                self._pool.shutdown(wait=True)
+                self._pool = None
 
 
 def load(path: str | Path, fingerprint: RunFingerprint) -> Checkpoint:

@@ -59,7 +59,8 @@ def run_sequence(
 
     ``on_frame`` is called after every frame (a CLI progress bar hooks in here).
     Checkpoints are written every ``config.checkpoint_every`` frames and every
-    ``config.checkpoint_every_s`` seconds; ``resume=True`` continues from one, after
+    ``config.checkpoint_every_s`` seconds (on a background thread: :class:`checkpoint.Writer`);
+    ``resume=True`` continues from one, after
     checking it belongs to this run (same source, config and library). A frame that
     cannot be read is reported by the source as a ``ValueError`` naming the file: the
     run stops there, but the checkpoint holds all the work done so far.
@@ -83,9 +84,11 @@ def run_sequence(
     start = resumed.next_frame if resumed else 0
     digest = checkpoint.FrameDigest()
 
-    def save(next_frame: int) -> None:
+    writer = checkpoint.Writer(ckpt_path, fingerprint)
+
+    def save(next_frame: int, wait: bool = False) -> None:
         state, arrays = mapper.checkpoint()
-        checkpoint.save(ckpt_path, fingerprint, next_frame, digest, state, arrays)
+        writer.save(next_frame, digest, state, arrays, wait=wait)
 
     def check_resumed_frames() -> None:
         if resumed is not None and digest.count == start and digest.hexdigest != resumed.frames_digest:
@@ -95,39 +98,44 @@ def run_sequence(
     t_run = last_save = time.perf_counter()
     frames = _stream(iter(source), start, live)
     position = -1
-    while True:
-        try:
-            frame, take = next(frames)
-        except StopIteration:
-            break
-        except ValueError as e:
-            # A frame the source cannot read: keep everything mapped so far.
-            done = position + 1
-            if done > start:  # else the checkpoint on disk already holds all the work
-                save(done)
-            raise ValueError(f"{e}\n  the {max(done, start)} frames before it are saved in {ckpt_path}; "
-                             f"fix or drop that frame, then rerun with --resume") from e
-        position += 1
-        if take is None:
+    try:
+        while True:
+            try:
+                frame, take = next(frames)
+            except StopIteration:
+                break
+            except ValueError as e:
+                # A frame the source cannot read: keep everything mapped so far.
+                done = position + 1
+                if done > start:  # else the checkpoint on disk already holds all the work
+                    save(done, wait=True)
+                raise ValueError(f"{e}\n  the {max(done, start)} frames before it are saved in {ckpt_path}; "
+                                 f"fix or drop that frame, then rerun with --resume") from e
+            position += 1
+            if take is None:
+                digest.add(frame)
+                if on_frame is not None:
+                    on_frame(FrameReport(frame.index, skipped="done before resume"))
+                continue
+            check_resumed_frames()
             digest.add(frame)
+            if take:
+                report = mapper.add(frame)
+                if live is not None:
+                    live.mapped()
+            else:
+                report = FrameReport(frame.index, skipped=LIVE_DROPPED)
             if on_frame is not None:
-                on_frame(FrameReport(frame.index, skipped="done before resume"))
-            continue
-        check_resumed_frames()
-        digest.add(frame)
-        if take:
-            report = mapper.add(frame)
-            if live is not None:
-                live.mapped()
-        else:
-            report = FrameReport(frame.index, skipped=LIVE_DROPPED)
-        if on_frame is not None:
-            on_frame(report)
-        now = time.perf_counter()
-        if (config.checkpoint_every and (position + 1) % config.checkpoint_every == 0) or \
-                (config.checkpoint_every_s and now - last_save >= config.checkpoint_every_s):
-            save(position + 1)
-            last_save = now
+                on_frame(report)
+            now = time.perf_counter()
+            if (config.checkpoint_every and (position + 1) % config.checkpoint_every == 0) or \
+                    (config.checkpoint_every_s and now - last_save >= config.checkpoint_every_s):
+                save(position + 1)  # written on the checkpoint thread while the next frames map
+                last_save = now
+    except BaseException:
+        writer.close(quiet=True)  # the last checkpoint whole on disk before the error goes up
+        raise
+    writer.close()
     check_resumed_frames()
     scene = mapper.finish()
     wall = time.perf_counter() - t_run
