@@ -88,6 +88,7 @@ class AssetModel:
     def __post_init__(self) -> None:
         self.sub_points = self.points[self.sub]
         self.sub_normals = self.normals[self.sub]
+        self.has_normals = bool(np.any(self.normals))
 
     def nearest(self, q: np.ndarray, d_max: float) -> tuple[np.ndarray, np.ndarray]:
         """Approximate nearest samples of (N, 3) asset-frame points: (distances, indices).

@@ -291,7 +291,7 @@ def _icp(P: np.ndarray, model: AssetModel, yaw: float, t: np.ndarray, scale: flo
     """
     t = np.asarray(t, dtype=np.float64).copy()
     reverse = slot is not None and config is not None and config.reverse_weight > 0 and len(slot.cams) > 0
-    plane = config is not None and config.icp_metric == "point_to_plane" and bool(np.any(model.normals))
+    plane = config is not None and config.icp_metric == "point_to_plane" and model.has_normals
     vis_sel = None
     for it, d_max in enumerate(distances):
         q = _to_asset(P, yaw, t, scale)
@@ -398,19 +398,17 @@ def _facing(slot: SlotCloud, model: AssetModel, R: np.ndarray, t: np.ndarray, sc
             config: RegistrationConfig) -> np.ndarray:
     """(S,) bool over ``model.sub``: asset samples inside a slot camera's field of view and facing it (no occlusion test)."""
     pw = (model.sub_points * scale) @ R.T + t
-    has_normals = bool(np.any(model.normals))
-    nw = model.sub_normals @ R.T
     tan_h, tan_v = np.tan(np.radians(config.camera_hfov_deg) / 2), np.tan(np.radians(config.camera_vfov_deg) / 2)
-    vis = np.zeros(len(pw), bool)
-    for T_wc in slot.cams:
-        c = T_wc[:3, 3]
-        pc = (pw - c) @ T_wc[:3, :3]
-        z = pc[:, 2]
-        ok = (z > 0.05) & (np.abs(pc[:, 0]) < tan_h * z) & (np.abs(pc[:, 1]) < tan_v * z) & (z < config.max_range_m)
-        if has_normals:
-            ok &= np.einsum("ij,ij->i", nw, c - pw) > 0
-        vis |= ok
-    return vis
+    if len(slot.cams) == 0:
+        return np.zeros(len(pw), bool)
+    # Every camera at once: (V, S, 3) offsets from each camera to each sample.
+    rel = pw[None, :, :] - slot.cams[:, None, :3, 3]
+    pc = rel @ slot.cams[:, :3, :3]
+    z = pc[..., 2]
+    ok = (z > 0.05) & (np.abs(pc[..., 0]) < tan_h * z) & (np.abs(pc[..., 1]) < tan_v * z) & (z < config.max_range_m)
+    if model.has_normals:
+        ok &= np.einsum("ij,vij->vi", model.sub_normals @ R.T, -rel) > 0
+    return ok.any(axis=0)
 
 
 def _fit(P: np.ndarray, model: AssetModel, yaw: float, t: np.ndarray, scale: float,
