@@ -200,3 +200,35 @@ def test_incremental_segmentation_finds_the_same_slots(frames):
         perception.flush()
         results.append(sorted(tuple(s.keys.tolist()) for s in perception.slots.values()))
     assert results[0] == results[1] and len(results[0]) >= 3
+
+
+def test_a_tall_narrow_column_is_structure_and_a_tall_bookcase_beside_it_is_not():
+    """A pillar 16 x 20 cm (a wall's end at a doorway looks the same: its end face and
+    edges, as thick as the wall) is building, never fitted; a 1.9 m bookcase is furniture."""
+    parts = [
+        _box([12, 12, 0.1], [0, 0, -0.05]),
+        _box([0.14, 8.0, 2.7], [WALL_X + 0.07, 0.0, 1.35]),
+        _box([0.16, 0.2, 2.7], [2.6, -0.8, 1.35]),  # the pillar
+        _box([0.35, 0.8, 1.9], [3.0, 0.9, 0.95]),  # the bookcase
+    ]
+    scene = o3d.t.geometry.RaycastingScene()
+    for mesh in parts:
+        scene.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)),
+                            o3d.core.Tensor(mesh.faces.astype(np.uint32)))
+    vol = WorldVolume(VolumeConfig())
+    for i, (y, yaw) in enumerate(zip(np.linspace(-1.0, 1.0, 10), np.linspace(0.3, -0.3, 10), strict=True)):
+        vol.integrate(render(scene, camera_pose(0.5, y, yaw), i), max_depth_m=5.0)
+    vol.update_surface()
+    st = FusedStructure()
+    st.update(vol.surface, np.array([k.T_world_cam[:3, 3] for k in vol.keyframes]))
+
+    def objects(cfg: VolumeSegmenterConfig) -> list[np.ndarray]:
+        comps = segment_surface(vol.surface, vol.occupied_points(), st, 0.03, cfg)
+        return [np.median(c.surface.points, axis=0)[:2] for c in comps if c.kind == "object"]
+
+    found = objects(VolumeSegmenterConfig())
+    assert len(found) == 1 and np.linalg.norm(found[0] - [2.85, 0.9]) < 0.3, found
+    # Without the column test the pillar would be an object (and get a cabinet fitted), and
+    # so would a strip of the wall, seen beside the bookcase but not part of the wall's plane.
+    unfiltered = objects(VolumeSegmenterConfig(column_height_m=10.0))
+    assert min(np.linalg.norm(c - [2.55, -0.8]) for c in unfiltered) < 0.2, unfiltered

@@ -27,7 +27,7 @@ _CLASS_KEYS = ("miou", "sacc", "racc", "centroid_error_m", "yaw_error_deg", "sca
 _OVERALL_KEYS = (
     "osr_strict", "osp_strict", "f1_strict", "osr_relaxed", "osp_relaxed", "f1_relaxed",
     "miou", "objs", "objs_all", "n_pred", "n_pred_all", "n_gt", "centroid_error_m",
-    "yaw_error_deg", "scan2cad_acc",
+    "yaw_error_deg", "scan2cad_acc", "osp_all_strict",
 )
 
 
@@ -233,18 +233,21 @@ def consolidated_table(rows: Sequence[Row]) -> str:
 
 
 def beyond_table(rows: Sequence[Row]) -> str:
-    """Beyond the paper: centroid error, yaw error, Scan2CAD-style accuracy, matched pairs."""
+    """Beyond the paper: centroid error, yaw error, Scan2CAD-style accuracy, matched pairs,
+    and the strict precision over every prediction of any category (storage and monitors
+    too, which the paper's classes leave out)."""
     sums = [(scene, method, _summary(r)) for scene, method, r in rows]
     classes = sums[0][2].classes if sums else []
     header = ["Scene", "Method", "centroid err (m)", "yaw err (deg)", "Scan2CAD acc"]
     header += [f"{c} Scan2CAD" for c in classes]
-    header.append("matched")
+    header += ["matched", "strict osP, all categories"]
     body = []
     for scene, method, s in sums:
         row = [scene, method, s.get("centroid_error_m").fmt(3), s.get("yaw_error_deg").fmt(1),
                s.get("scan2cad_acc").fmt()]
         row += [s.get(f"{c}/scan2cad_acc").fmt() for c in classes]
         row.append(_count_ratio(s.get("n_matched"), s.get("n_gt")))
+        row.append(s.get("osp_all_strict").fmt())
         body.append(row)
     return _markdown(header, body)
 

@@ -12,7 +12,8 @@ Every few frames, on the TSDF's surface voxels (:mod:`assetmap.fusion.volume`):
 3. each component is classified: a thin vertical slab parallel to a wall, close to its
    plane, of a door's size, is a **door** (a leaf recessed in, or standing out of, the
    wall); other thin wall-parallel parts (strips, frames, pictures) are structure and
-   never fitted; parts wider than ``max_extent_m`` are structure; the rest are objects;
+   never fitted; parts wider than ``max_extent_m`` are structure, and so are tall narrow
+   columns (a wall's end at a doorway, a pillar); the rest are objects;
 4. components become slots, keeping the id of the slot they overlap most, so that a slot
    grows as far, partial views add up and is refitted when its evidence changed.
 
@@ -60,6 +61,12 @@ class VolumeSegmenterConfig:
     """Smallest largest-dimension of a component kept, metres."""
     max_extent_m: float = 4.0
     """Components wider than this are structure."""
+    column_height_m: float = 1.5
+    """A component reaching higher than this above the floor ..."""
+    column_width_m: float = 0.28
+    """... and narrower than this across both axes of its footprint is a column of the
+    building, not furniture: a wall's end at a doorway (its end face and edges, as thick as
+    the wall), a pillar, a door jamb, a pipe."""
     wall_attached_m: float = 0.15
     """A component whose points all lie within this of a wall plane (either side) and
     that is thin across it ..."""
@@ -338,7 +345,7 @@ def _components(nodes: np.ndarray) -> np.ndarray:
 
 
 def _classify(part: SurfaceVoxels, structure: FusedStructure, cfg: VolumeSegmenterConfig) -> str | None:
-    """``object``, ``door``, or None for structure (too wide, or a flat part of a wall).
+    """``object``, ``door``, or None for structure (too wide, a column, or a flat part of a wall).
 
     Near a wall and facing the same way: a door-sized part in or behind the wall's plane
     is a door leaf (recessed, or in a frame); a thin one elsewhere on the wall is part of
@@ -350,6 +357,8 @@ def _classify(part: SurfaceVoxels, structure: FusedStructure, cfg: VolumeSegment
     if ext.max() < cfg.min_extent_m or max(ext[0], ext[1]) > cfg.max_extent_m:
         return None
     floor = structure.floor_z or 0.0
+    if _column(p, floor, cfg):
+        return None
     for wall in structure.walls:
         d = wall.distance(p)
         if np.percentile(np.abs(d), 95) > cfg.door_depth_m or not _beside(wall, p):
@@ -362,6 +371,20 @@ def _classify(part: SurfaceVoxels, structure: FusedStructure, cfg: VolumeSegment
         if thickness <= cfg.thin_m and np.percentile(np.abs(d), 95) <= cfg.wall_attached_m:
             return None
     return "object"
+
+
+def _column(points: np.ndarray, floor: float, cfg: VolumeSegmenterConfig) -> bool:
+    """Whether the points stand tall and narrow: above ``column_height_m`` and within
+    ``column_width_m`` along both principal axes of their footprint (2nd to 98th
+    percentile). Nothing the mapper fits is shaped so: the tallest chairs stop near 1.2 m,
+    and storage is deeper and wider."""
+    if np.percentile(points[:, 2], 98) - floor < cfg.column_height_m:
+        return False
+    xy = points[:, :2] - points[:, :2].mean(axis=0)
+    _, axes = np.linalg.eigh(np.cov(xy.T))
+    along = xy @ axes
+    width = np.percentile(along, 98, axis=0) - np.percentile(along, 2, axis=0)
+    return bool(width.max() < cfg.column_width_m)
 
 
 def _door_sized(points: np.ndarray, wall: Wall, floor: float, cfg: VolumeSegmenterConfig) -> bool:
