@@ -107,23 +107,19 @@ class Checkpoint:
     arrays: dict[str, np.ndarray]
 
 
-def save(path: str | Path, fingerprint: RunFingerprint, next_frame: int, frames: FrameDigest,
-         state: dict[str, Any], arrays: dict[str, np.ndarray]) -> Path:
-    """Write the checkpoint atomically (one file)."""
-    return write_npz(path, contents(fingerprint, next_frame, frames, state, arrays))
-
-
 def contents(fingerprint: RunFingerprint, next_frame: int, frames: FrameDigest, state: dict[str, Any],
              arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """What :func:`save` writes: copies of ``arrays`` and the metadata, encoded now, so the
-    mapper may go on changing its own state while another thread writes them
-    (:func:`~assetmap.io.atomic.write_npz`)."""
+    """The arrays of a checkpoint file (:class:`Writer` writes them): copies of ``arrays``
+    and the metadata, encoded now, so the mapper may go on changing its own state while
+    another thread writes them."""
     meta = {"schema": SCHEMA, "fingerprint": fingerprint.to_dict(), "next_frame": int(next_frame),
             "frames_digest": frames.hexdigest, "state": state}
     blob = json.dumps(meta, allow_nan=False).encode()  # fails before anything is written
     if _STATE_KEY in arrays:
         raise ValueError(f"checkpoint: array name {_STATE_KEY!r} is reserved")
-    return {**{k: np.array(v, copy=True) for k, v in arrays.items()}, _STATE_KEY: np.frombuffer(blob, np.uint8)}
+    out = {k: np.array(v, copy=True) for k, v in arrays.items()}
+    out[_STATE_KEY] = np.frombuffer(blob, np.uint8)
+    return out
 
 
 class Writer:
