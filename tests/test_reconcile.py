@@ -55,6 +55,25 @@ def test_chair_tucked_under_a_table_survives():
     assert kept_ids([table, chair]) == [0, 1]
 
 
+def test_chairs_tucked_under_a_table_of_another_slot_are_distinct_when_they_explain_other_points():
+    """Two chairs under a table top: their boxes overlap the table's (IoU above the NMS
+    threshold) and their centres lie inside it, but each explains points the table's
+    surface does not, so neither is the table's duplicate nor covered by it."""
+    table = cand(0, (0, 0), (1.2, 1.2, 0.75), 100, "table")
+    chairs = [cand(1, (-0.3, 0.2), (0.5, 0.55, 0.85), 30), cand(2, (0.3, -0.2), (0.5, 0.55, 0.85), 30)]
+    assert kept_ids([table, *chairs]) == [0]  # what the boxes alone say
+    table.explained = np.arange(0, 400)
+    chairs[0].explained = np.arange(380, 600)  # 20 of its 220 points on the table's surface
+    chairs[1].explained = np.arange(600, 800)
+    assert kept_ids([table, *chairs]) == [0, 1, 2]
+    # A chair whose points are the table's (a second hypothesis for them) is still a duplicate.
+    chairs[1].explained = np.arange(100, 300)
+    assert kept_ids([table, *chairs]) == [0, 1]
+    # Parts of one slot are compared by their boxes, whatever they explain.
+    chairs[0].slot_id = table.slot_id
+    assert kept_ids([table, *chairs]) == [0]
+
+
 def test_unscored_candidates_are_dropped_with_a_reason():
     c = cand(0, (0, 0), (0.5, 0.5, 0.5), 0.0)
     res = reconcile([c], ReconcileConfig())

@@ -114,6 +114,53 @@ def test_register_fits_the_size_of_an_object_that_is_not_the_asset(family, param
     assert registration_score(reg) > registration_score(plain)
 
 
+def test_rank_candidates_judges_the_best_at_their_fitted_scale(tmp_path):
+    """A square table 30 % wider than the library's: unscaled, the asset explains too few
+    of its points to be accepted; the best candidates get their scale fitted first."""
+    lib = ToyLibrary(tmp_path, [("table_a", "table", {"w": 0.9, "d": 0.9, "h": 0.74}),
+                                ("cabinet_a", "cabinet", {"w": 0.8, "d": 0.45, "h": 1.0})])
+    seen = lib.mesh("table_a").copy()
+    seen.apply_scale((1.3, 1.3, 1.0))
+    rng = np.random.default_rng(0)
+    points, colors, views = observe(seen, yaw_transform(0.4, [1.0, 2.0, 0.0]), rng, n_views=3,
+                                    azimuth_rad=0.3, spread_rad=1.6, noise_m=0.003)
+    slot = Slot(1, points, colors, views=views)
+    matches = [AssetMatch("table_a", 0.9, 0), AssetMatch("cabinet_a", 0.8, 1)]
+    unscaled = RegistrationConfig(min_fitness=0.5, scale_candidates=0)
+    assert rank_candidates(slot, matches, lib, unscaled, np.random.default_rng(0)) == []
+    cfg = RegistrationConfig(min_fitness=0.5)
+    ranked = rank_candidates(slot, matches, lib, cfg, np.random.default_rng(0))
+    assert [r.asset_id for r in ranked] == ["table_a"]
+    np.testing.assert_allclose(ranked[0].scale, (1.3, 1.3, 1.0), atol=0.05)
+    assert ranked[0].fitness > 0.9
+
+
+class _SeenThrough:
+    """Evidence that free space contradicts one asset."""
+
+    def __init__(self, asset_id: str):
+        self.asset_id = asset_id
+
+    def penalty(self, reg):
+        return 0.0 if reg.asset_id == self.asset_id else 1.0
+
+    def free(self, points_world):
+        return np.zeros(len(points_world), bool)
+
+
+def test_rank_candidates_never_returns_a_placement_free_space_contradicts(tmp_path):
+    lib = ToyLibrary(tmp_path, [("table_a", "table", {"w": 1.2, "d": 0.7, "h": 0.74}),
+                                ("table_b", "table", {"w": 1.3, "d": 0.75, "h": 0.72})])
+    rng = np.random.default_rng(1)
+    points, colors, views = observe(lib.mesh("table_a"), yaw_transform(0.2, [0.0, 1.0, 0.0]), rng, n_views=3)
+    slot = Slot(1, points, colors, views=views)
+    matches = [AssetMatch("table_a", 0.9, 0), AssetMatch("table_b", 0.8, 1)]
+    cfg = RegistrationConfig(min_fitness=0.1)
+    assert rank_candidates(slot, matches, lib, cfg, np.random.default_rng(0))[0].asset_id == "table_a"
+    ranked = rank_candidates(slot, matches, lib, cfg, np.random.default_rng(0), evidence=_SeenThrough("table_a"))
+    assert [r.asset_id for r in ranked] == ["table_b"]
+
+
 def test_explain_table_with_tucked_chair_returns_two(tmp_path):
     lib = ToyLibrary(tmp_path, [("table_a", "table", {"w": 1.4, "d": 0.8, "h": 0.74}), ("chair_a", "chair", {}),
                                 ("cabinet_a", "cabinet", {}), ("stool_a", "stool", {})])
@@ -187,3 +234,30 @@ def test_registration_across_the_procedural_library(library_dir):
                        and _yaw_error_deg(yaw_of(reg.T_world_asset), yaw, model.yaw_symmetry()) < 3.0)
     # benchmarks/registration.py (same protocol, 3 seeds): 0.93 of poses within 3 cm / 3 deg.
     assert np.mean(correct) >= 0.85
+
+
+def test_assets_that_stand_on_furniture_are_never_stood_on_the_floor(tmp_path):
+    """Registration stands assets on the floor: a monitor placed so is wrong by
+    construction, so the fitting stage never tries one (unless the height is solved for)."""
+    from types import SimpleNamespace
+
+    from assetmap.config import MapperConfig
+    from assetmap.reconcile.hulls import HullCache
+    from assetmap.stages.fitting import FittingStage
+
+    lib = ToyLibrary(tmp_path, [("monitor_a", "monitor", {"w": 0.6}), ("stool_a", "stool", {})])
+    rng = np.random.default_rng(2)
+    points, colors, views = observe(lib.mesh("monitor_a"), yaw_transform(0.3, [0.5, 0.5, 0.0]), rng, n_views=3)
+
+    def fitted(label=None, fit_z=False):
+        cfg = MapperConfig()
+        cfg.registration.fit_z = fit_z
+        slot = Slot(1, points, colors, views=views, label_votes={label: 1.0} if label else {})
+        state = SimpleNamespace(slot_id=1, frames=[0, 1, 2], n_points=len(points), version=1, to_slot=lambda: slot)
+        stage = FittingStage(cfg, lib, RetrievalStage(Retriever.for_library(lib), cfg.explain), HullCache(lib))
+        stage.fit({1: state}, 0.0, force=True)
+        return [c.asset.category for c in stage.candidates()]
+
+    assert "monitor" not in fitted()
+    assert fitted(label="monitor") == []
+    assert "monitor" in fitted(fit_z=True)

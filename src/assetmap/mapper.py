@@ -69,7 +69,7 @@ class Mapper:
         self.fitting = FittingStage(config, library, RetrievalStage.build(config, library, context, retriever), hulls)
         evidence = EvidenceCheck(config.evidence, self.volume, self.fitting.models)
         self.fitting.evidence = evidence
-        self.reconciliation = ReconcileStage(config.reconcile, hulls, evidence)
+        self.reconciliation = ReconcileStage(config.reconcile, hulls, evidence, self.fitting.models)
         self.settler = backends.build("physics", config.physics, config, context)
         self.frames_seen = 0
         self.reports: list[FrameReport] = []

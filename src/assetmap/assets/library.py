@@ -38,6 +38,9 @@ CATALOG_SCHEMA = "assetmap.catalog/1"
 #: Categories an asset may have (``clutter`` only for synthetic scene filler; ``unknown``
 #: for an asset made from an observation the segmenter gave no label).
 CATEGORIES = ("chair", "table", "door", "storage", "monitor", "other", "clutter", "unknown")
+#: Categories whose objects stand on other furniture (a monitor on a desk), not on the
+#: floor: registration that stands every asset on the floor never places them.
+RAISED_CATEGORIES = frozenset({"monitor"})
 #: Where an asset came from (the catalog's ``source``): generated here, imported from a
 #: mesh file, or made from a run's observations (:mod:`assetmap.growth`).
 SOURCES = ("procedural", "import", "observed")

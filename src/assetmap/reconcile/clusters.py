@@ -39,6 +39,13 @@ class ReconcileConfig:
     exceeds the large one's times this factor."""
     min_score: float = 0.0
     """Candidates whose combined score is below this are dropped outright."""
+    distinct_overlap: float = 0.25
+    """Candidates fitted to different slots are distinct objects, neither duplicates nor
+    covered, when less than this share of the scene points the one explaining fewer
+    explains (within ``explained_m`` of its surface) the other explains too: a chair
+    tucked under a table top overlaps the table's box, not its surface."""
+    explained_m: float = 0.03
+    """A scene point is explained by a candidate within this of its surface, metres."""
     every_n_frames: int = 20
     """How often the mapper reconciles while running."""
     scores: ScoreConfig = field(default_factory=ScoreConfig)
@@ -58,6 +65,8 @@ class Candidate:
         retrieval_score: similarity from retrieval (higher is better).
         scores: explanation scores against the scene points (set by the mapper).
         part: index when several assets explain one slot (0 = first fit).
+        explained: sorted indices of the scene points it explains (set by the mapper),
+            or None when not known.
     """
 
     cand_id: int
@@ -68,6 +77,7 @@ class Candidate:
     retrieval_score: float = 0.0
     scores: ExplanationScores | None = None
     part: int = 0
+    explained: np.ndarray | None = None
 
     @property
     def score(self) -> float:
@@ -148,6 +158,8 @@ def _pair_relations(pool: list[Candidate], cfg: ReconcileConfig) -> tuple[list[s
     close = (ratio > 0.4) & (dist < cfg.nms_radius_m)
     touching = np.all(lo[a] <= hi[b], axis=1) & np.all(lo[b] <= hi[a], axis=1)
     for i, j, is_close, touch in zip(a.tolist(), b.tolist(), close.tolist(), touching.tolist(), strict=True):
+        if _distinct(pool[i], pool[j], cfg):
+            continue
         if is_close or (touch and iou3d(pool[i].box, pool[j].box) >= cfg.nms_iou):
             dups[i].add(j)
             dups[j].add(i)
@@ -208,6 +220,17 @@ def reconcile(candidates: list[Candidate], config: ReconcileConfig) -> Reconcile
                     drop(j, Drop(DropKind.COVERED_BY_LARGER, (pool[i].cand_id,)))
     kept = sorted((pool[i] for i in range(len(pool)) if state[i] == "kept"), key=lambda c: c.cand_id)
     return ReconcileResult(kept, dropped)
+
+
+def _distinct(a: Candidate, b: Candidate, cfg: ReconcileConfig) -> bool:
+    """Whether two candidates of different slots explain different scene points."""
+    if a.slot_id == b.slot_id or a.explained is None or b.explained is None:
+        return False
+    fewer = min(len(a.explained), len(b.explained))
+    if fewer == 0:
+        return False
+    shared = len(np.intersect1d(a.explained, b.explained, assume_unique=True))
+    return shared < cfg.distinct_overlap * fewer
 
 
 def _disjoint_group(indices: list[int], pool: list[Candidate], dups: list[set[int]]) -> list[int]:

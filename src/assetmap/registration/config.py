@@ -66,7 +66,10 @@ class RegistrationConfig:
     scales: tuple[float, ...] = ()
     """Uniform scales to try around the best pose (e.g. (0.9, 1.0, 1.1)); empty = scale 1 only."""
     fit_scale: bool = True
-    """Fit a per-axis scale of the chosen candidate to the observation (kept if it scores better)."""
+    """Fit a per-axis scale of the best candidates to the observation (kept where it scores better)."""
+    scale_candidates: int = 3
+    """How many of a slot's candidates (the best at unit scale) get their scale fitted
+    before the choice among them."""
     scale_range: tuple[float, float] = (0.75, 1.33)
     """Bounds of each fitted axis scale."""
     scale_prior: float = 0.03

@@ -66,9 +66,10 @@ def rank_candidates(slot: Slot, matches: list[AssetMatch], library, config: Regi
             ``penalty`` weighs each score, its ``free`` space shrinks the chosen one.
 
     Returns:
-        Accepted registrations (fitness >= ``min_fitness``), best
-        :func:`~assetmap.registration.register.registration_score` first; the best one's
-        per-axis scale fitted to the slot (``config.fit_scale``).
+        Accepted registrations (fitness >= ``min_fitness``, not seen through), best
+        :func:`~assetmap.registration.register.registration_score` first; the
+        ``config.scale_candidates`` best at unit scale have their per-axis scale fitted to
+        the slot before they are judged (``config.fit_scale``).
     """
     config = config or RegistrationConfig()
     rng = rng if rng is not None else np.random.default_rng(0)
@@ -80,22 +81,40 @@ def rank_candidates(slot: Slot, matches: list[AssetMatch], library, config: Regi
     if config.prefilter_keep > 0:
         coarse = sorted(coarse, key=lambda c: (-c[0].score, c[1].rank))[: config.prefilter_keep]
     best_similarity = max((m.score for m in matches), default=1.0)
-    scored = []
+
+    def score_of(reg: Registration, m: AssetMatch) -> float:
+        score = registration_score(reg, config) * (evidence.penalty(reg) if evidence is not None else 1.0)
+        if config.retrieval_weight > 0 and best_similarity > 0:
+            # The embedding compares whole shapes; the fit, only where points are.
+            score *= max(m.score / best_similarity, 0.0) ** config.retrieval_weight
+        return score
+
+    finished = []
     for fit, m in coarse:
         reg = register_finish(cloud, cache.get(m.asset_id), fit, config, m.asset_id)
-        if is_accepted(reg, config):
-            score = registration_score(reg, config) * (evidence.penalty(reg) if evidence is not None else 1.0)
-            if config.retrieval_weight > 0 and best_similarity > 0:
-                # The embedding compares whole shapes; the fit, only where points are.
-                score *= max(m.score / best_similarity, 0.0) ** config.retrieval_weight
-            scored.append((score, m.rank, reg))
-        else:
+        finished.append((score_of(reg, m), m.rank, reg, m))
+    finished.sort(key=lambda s: (-s[0], s[1]))
+    if config.fit_scale:
+        # The best few at their own size get their per-axis scale fitted, and are judged
+        # at it: furniture that is not a library asset has other proportions (a square
+        # table 30 % wider than the library's explains a third of its points unscaled,
+        # three quarters scaled). The scale range and its prior keep a stretched asset of
+        # the wrong kind from covering what a better-shaped one explains.
+        free = evidence.free if evidence is not None else None
+        for i in range(min(config.scale_candidates, len(finished))):
+            _, rank, reg, m = finished[i]
+            scaled = refine_scale(cloud, cache.get(reg.asset_id), reg, config, rng, free)
+            if scaled is not reg:
+                finished[i] = (score_of(scaled, m), rank, scaled, m)
+        finished.sort(key=lambda s: (-s[0], s[1]))
+    ranked = []
+    for score, _, reg, m in finished:
+        if not is_accepted(reg, config):
             log.debug("slot %s: %s rejected (fitness %.2f)", slot.slot_id, m.asset_id, reg.fitness)
-    scored.sort(key=lambda s: (-s[0], s[1]))
-    ranked = [r for _, _, r in scored]
-    if ranked and config.fit_scale:
-        ranked[0] = refine_scale(cloud, cache.get(ranked[0].asset_id), ranked[0], config, rng,
-                                 evidence.free if evidence is not None else None)
+        elif score <= 0.0:
+            log.debug("slot %s: %s rejected (seen through, or nothing of it observed)", slot.slot_id, m.asset_id)
+        else:
+            ranked.append(reg)
     return ranked
 
 
@@ -129,7 +148,8 @@ class Evidence(Protocol):
     """What the observed free space says against placements."""
 
     def penalty(self, reg: Registration) -> float:
-        """Factor in [0, 1] on the registration's score (1: nothing against it)."""
+        """Factor in [0, 1] on the registration's score (1: nothing against it; 0: free
+        space contradicts it, it is not placed)."""
         ...
 
     def free(self, points_world: np.ndarray) -> np.ndarray:

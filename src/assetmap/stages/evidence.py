@@ -96,12 +96,15 @@ class EvidenceCheck:
 
     def penalty(self, reg: Registration) -> float:
         """Factor in [0, 1] on a registration's score for ranking: 1 when nothing was seen
-        through it, falling to 0 at twice the rejection threshold, so that among a slot's
+        through it, falling to 0.5 at the rejection threshold, so that among a slot's
         candidates the one free space contradicts least wins (an airy chair over a solid
-        cabinet of the same size)."""
+        cabinet of the same size); 0 beyond the threshold (reconciliation would drop it,
+        so the slot's next candidate is chosen instead)."""
         if not self.config.enabled:
             return 1.0
         seen = self.seen_through(reg)
         if seen is None:
             return 1.0
-        return float(np.clip(1.0 - seen / (2 * self.config.max_seen_through), 0.0, 1.0))
+        if seen > self.config.max_seen_through:
+            return 0.0
+        return float(1.0 - seen / (2 * self.config.max_seen_through))

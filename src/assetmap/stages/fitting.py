@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from assetmap.assets.library import RAISED_CATEGORIES
 from assetmap.geometry.boxes import OrientedBox
 from assetmap.reconcile.clusters import Candidate
 from assetmap.reconcile.hulls import HullCache
@@ -86,6 +87,9 @@ class FittingStage:
         import open3d as o3d
 
         self.registration.floor_z = floor_z
+        # Registration stands every asset on the floor (unless it solves for height too):
+        # a monitor placed there is wrong by construction, so none is tried.
+        unplaceable = frozenset() if self.registration.fit_z else RAISED_CATEGORIES
         t_start, r_start = time.perf_counter(), self.retrieval.elapsed_s
         fitted = []
         for sid in sorted(slots):
@@ -94,14 +98,14 @@ class FittingStage:
                 continue
             slot = s.to_slot()
             category = self.retrieval.category_for(slot)
-            if category == NOT_IN_LIBRARY:
+            if category == NOT_IN_LIBRARY or category in unplaceable:
                 self.fits[sid] = SlotFit(s.version, s.n_points)
                 continue
             fitted.append(sid)
             # Seeded by the slot (ours and Open3D's global generator, which FGR's tuple test
             # draws from), so a resumed run refits a slot exactly as the uninterrupted one.
             o3d.utility.random.seed(sid)
-            source, scores = self.retrieval.candidates_for(slot, category, floor_z, exclusive)
+            source, scores = self.retrieval.candidates_for(slot, category, floor_z, exclusive | unplaceable)
             slab = category in exclusive  # a door found in a wall: its own proportions, facing the room
             reg_config = dataclasses.replace(self.registration, fit_scale=False) if slab else self.registration
             try:

@@ -16,16 +16,19 @@ from scipy.spatial import cKDTree
 from assetmap.reconcile.clusters import Candidate, Drop, ReconcileConfig, ReconcileResult, reconcile
 from assetmap.reconcile.hulls import HullCache
 from assetmap.reconcile.scores import explanation_scores
+from assetmap.registration.model import ModelCache
+from assetmap.registration.rerank import explained_mask
 
 
 class ReconcileStage:
     """Scores and reconciles candidates; ``kept`` and ``alternatives`` hold the last result."""
 
     def __init__(self, config: ReconcileConfig, hulls: HullCache,
-                 evidence: Callable[[Candidate], Drop | None] | None = None):
+                 evidence: Callable[[Candidate], Drop | None] | None = None, models: ModelCache | None = None):
         self.config = config
         self.hulls = hulls
         self.evidence = evidence
+        self.models = models  # the assets' surfaces: which points each candidate explains
         self.kept: list[Candidate] = []
         self.alternatives: dict[int, list[Candidate]] = {}
         self.result = ReconcileResult([], {})
@@ -59,12 +62,15 @@ class ReconcileStage:
         tree = cKDTree(pts) if len(pts) else None
         for c in candidates:
             if tree is None:
-                c.scores = None
+                c.scores, c.explained = None, None
                 continue
             radius = float(np.linalg.norm(c.box.size) / 2 + 0.05)
             idx = np.asarray(tree.query_ball_point(c.box.center, radius), dtype=np.int64)
             eq, vol = self.hulls.hull(c.asset.asset_id, c.registration.scale)
             c.scores = explanation_scores(pts[idx], eq, vol, c.registration.T_world_asset, self.config.scores)
+            if self.models is not None:
+                near = explained_mask(pts[idx], c.registration, self.models, self.config.explained_m)
+                c.explained = np.sort(idx[near])
 
     def replace(self, old: Candidate, new: Candidate) -> None:
         """Put ``new`` (an alternative of ``old``) in ``old``'s place among the kept."""
