@@ -36,7 +36,7 @@ def test_reader_loads_the_fixture():
 def test_the_cabinet_is_mapped_with_the_default_library(library, tmp_path):
     """The default procedural library (``assetmap assets build``), not one picked for the
     fixture: none of its storage assets is this cabinet (0.85 m wide; the library's drawer
-    units are 0.6 m), so the fitted per-axis scale matters. Measured: IoU 0.78 (benchmarks/localization.py)."""
+    units are 0.6 m), so the fitted per-axis scale matters. Measured: IoU 0.75."""
     gt = json.loads((FIXTURE / "gt_box.json").read_text())["objects"][0]["bbox"]
     gt_box = OrientedBox.from_yaw(gt["center"], gt["size"], gt["yaw"])
     result = run_sequence(TumSource(FIXTURE), library, MapperConfig(), tmp_path)
