@@ -26,7 +26,7 @@ yaw; z is the floor height, optionally solved too) and an optional uniform scale
    within ``inlier_m``. Fitness penalises an asset too small for the points, coverage
    one with parts that should have been seen and were not.
 5. Optional uniform **scale search**: steps 1-4 are run at every scale, the best kept.
-6. **Per-axis scale** (:func:`refine_scale`, for the chosen candidate): its asset is
+6. **Per-axis scale** (:func:`refine_scale`, for a slot's few best candidates): each asset is
    stretched or shrunk along its own axes to the observation, kept when it scores better.
 """
 
@@ -211,10 +211,11 @@ def refine_scale(slot: SlotCloud, asset, reg: Registration, config: Registration
                  rng: np.random.Generator | None = None,
                  free: Callable[[np.ndarray], np.ndarray] | None = None) -> Registration:
     """``reg`` with a per-axis scale fitted to the slot (:func:`_fit_scale`), or ``reg``
-    itself when that does not score better. Applied to the chosen candidate only: the
-    choice among assets is made at their own size, so a stretched asset of the wrong kind
-    cannot win by covering what a better-shaped one explains. ``free``: (N, 3) world
-    points -> (N,) bool, seen empty (the world volume): the asset shrinks out of it."""
+    itself when that does not score better. :func:`~assetmap.registration.rerank.rank_candidates`
+    applies it to a slot's few best candidates at their own size (``scale_candidates``),
+    so a stretched asset of the wrong kind rarely gets the chance to cover what a
+    better-shaped one explains. ``free``: (N, 3) world points -> (N,) bool, seen empty
+    (the world volume): the asset shrinks out of it."""
     config = config or RegistrationConfig()
     model = _as_model(asset, config, rng if rng is not None else np.random.default_rng(0), reg.asset_id)
     scaled_score, scaled = _fit_scale(slot, model, reg, config, reg.asset_id, free)

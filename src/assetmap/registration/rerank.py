@@ -63,7 +63,7 @@ def rank_candidates(slot: Slot, matches: list[AssetMatch], library, config: Regi
         cache: sampled asset models to reuse across calls (default: a new one for this call).
         points_world: register these points instead of ``slot.points_world`` (a remainder).
         evidence: what the world volume says against a placement (:class:`Evidence`): its
-            ``penalty`` weighs each score, its ``free`` space shrinks the chosen one.
+            ``penalty`` weighs each score, its ``free`` space shrinks the scaled ones.
 
     Returns:
         Accepted registrations (fitness >= ``min_fitness``, not seen through), best
@@ -97,8 +97,8 @@ def rank_candidates(slot: Slot, matches: list[AssetMatch], library, config: Regi
     if config.fit_scale:
         # The best few at their own size get their per-axis scale fitted, and are judged
         # at it: furniture that is not a library asset has other proportions (a square
-        # table 30 % wider than the library's explains a third of its points unscaled,
-        # three quarters scaled). The scale range and its prior keep a stretched asset of
+        # table 30 % wider than the library's explains a quarter of its points unscaled,
+        # nearly three quarters scaled). The scale range and its prior keep a stretched asset of
         # the wrong kind from covering what a better-shaped one explains.
         free = evidence.free if evidence is not None else None
         for i in range(min(config.scale_candidates, len(finished))):
