@@ -77,6 +77,45 @@ def test_task_options_carry_resources_retries_and_threads(monkeypatch):
         RayConfig(cpus_per_task=0).validate()
 
 
+SESSION_CHECK = """
+import os, psutil
+from assetmap.batch.cluster import RayConfig, RaySession
+session = RaySession(RayConfig(local_cpus=2, memory_gb_per_task=0.5))
+ready_at_once = session.ready
+ray = session.wait()
+env = {n: os.environ.get(n) for n in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
+worker_env = ray.get(ray.remote(lambda: os.environ.get("OPENBLAS_NUM_THREADS")).remote())
+children = [" ".join(p.cmdline()) for p in psutil.Process().children(recursive=True)]
+session.close()
+print(repr(dict(ready_at_once=ready_at_once, env=env, worker_env=worker_env,
+                monitor=any("monitor.py" in c for c in children),
+                raylet=any("raylet" in c for c in children), initialized=ray.is_initialized(),
+                left=[p.pid for p in psutil.Process().children(recursive=True) if p.is_running()])))
+"""
+
+
+@pytest.mark.slow
+def test_a_local_ray_starts_in_the_background_without_monitors_and_stops_cleanly():
+    """`RaySession` returns before Ray is up (the caller's set-up overlaps the start); the
+    local head node runs no autoscaler or log monitor; close() stops every process."""
+    import ast
+    import subprocess
+    import sys
+
+    pytest.importorskip("ray")
+    env = {k: v for k, v in os.environ.items() if k not in THREAD_VARIABLES and k != "RAY_ADDRESS"}
+    out = subprocess.run([sys.executable, "-c", SESSION_CHECK], capture_output=True, text=True, env=env,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    r = ast.literal_eval(out.stdout.strip().splitlines()[-1])
+    assert not r["ready_at_once"]  # RaySession returned before Ray was up
+    assert r["raylet"] and not r["monitor"]  # the log monitor is log_monitor.py: also matched
+    assert r["worker_env"] == "1"  # workers get one BLAS thread per CPU of a task
+    assert r["env"] == {n: None for n in THREAD_VARIABLES}  # the driver's environment is restored
+    assert not r["initialized"] and r["left"] == []
+    assert "SIGTERM handler is not set" not in out.stderr
+
+
 def _library_of(library, n: int, root: Path):
     """An on-disk library of the first ``n`` assets of ``library`` (added to what ``root`` holds)."""
     from assetmap.assets.library import AssetLibrary

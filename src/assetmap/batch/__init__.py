@@ -18,7 +18,7 @@ import importlib
 from typing import Any
 
 _EXPORTS = {
-    "RayConfig": "cluster", "ray_session": "cluster",
+    "RayConfig": "cluster", "RaySession": "cluster", "ray_session": "cluster",
     "ray_embed_assets": "index",
     "BatchProgress": "sequences", "BatchResult": "sequences", "SequenceJob": "sequences",
     "SequenceOutcome": "sequences", "is_finished": "sequences", "make_jobs": "sequences",

@@ -8,8 +8,13 @@ in the modules that submit tasks: it is the optional ``scale`` extra.
 
 from __future__ import annotations
 
+import importlib.util
+import inspect
 import logging
 import os
+import signal
+import sys
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -95,53 +100,209 @@ def import_ray():
     return ray
 
 
+class RaySession:
+    """Ray connected as ``config`` says, started in a background thread.
+
+    Starting a local Ray takes seconds (its processes start and register with each
+    other), so the caller goes on with its own set-up meanwhile and calls :meth:`wait`
+    when it needs Ray; :meth:`close` stops what was started. A Ray already initialised in
+    this process (a test fixture, a notebook) is used as it is and left running.
+
+        session = RaySession(RayConfig())   # returns at once
+        ...                                  # load the library, check the index
+        ray = session.wait()
+        ...
+        session.close()
+
+    A local Ray is a head node for this process alone: no autoscaler monitor (it has
+    nothing to scale) and no log monitor (worker output is not streamed to the driver);
+    those two processes cost about 1.8 CPU-seconds to start, and the monitor takes a
+    second to stop. Ray's processes are started from the session's thread, which lives
+    until :meth:`close`: Linux ties a child's parent-death signal to the thread that
+    started it.
+    """
+
+    def __init__(self, config: RayConfig) -> None:
+        config.validate()
+        self.config = config
+        if importlib.util.find_spec("ray") is None:
+            raise ValueError(INSTALL_HINT)
+        self.ray = sys.modules.get("ray")  # imported (0.6 s) on the session's thread unless it is already
+        self._ready = threading.Event()
+        self._stop = threading.Event()
+        self._error: BaseException | None = None
+        self._node = None
+        self._thread: threading.Thread | None = None
+        self._saved_env: dict[str, str | None] = {}
+        self.address = None
+        if self.ray is not None and self.ray.is_initialized():
+            self._ready.set()
+            return
+        # Inside a Ray job (`ray job submit`, a KubeRay RayJob) RAY_ADDRESS names the job's cluster.
+        self.address = config.address or os.environ.get("RAY_ADDRESS") or None
+        # A local Ray's workers are started by its raylet, which inherits this environment.
+        # The calling thread restores it in wait(): the environment is never written while
+        # the session's thread starts processes.
+        worker_env = config.thread_env() if self.address is None else {}
+        self._saved_env = {name: os.environ.get(name) for name in worker_env}
+        os.environ.update(worker_env)
+        self._worker_env = worker_env
+        _install_sigterm_exit()
+        self._thread = threading.Thread(target=self._run, name="ray-start", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        try:
+            ray = self.ray = import_ray()
+            self._node = _connect(ray, self.config, self.address)
+        except BaseException as e:  # handed to wait()
+            self._error = e
+            self._ready.set()
+            return
+        self._ready.set()
+        self._stop.wait()
+        ray.shutdown()
+        if self._node is not None:
+            self._node.kill_all_processes(check_alive=False, allow_graceful=True)
+
+    @property
+    def ready(self) -> bool:
+        """Whether Ray is up (or failed to start): :meth:`wait` returns at once."""
+        return self._ready.is_set()
+
+    def wait(self):
+        """The ``ray`` module once Ray is up; ValueError when it could not start or no node
+        can hold a task."""
+        global _local_worker_env
+        self._ready.wait()
+        if self._saved_env:
+            _restore(self._saved_env)
+            self._saved_env = {}
+        if self._error is not None:
+            error, self._error = self._error, None
+            self.close()
+            if isinstance(error, ConnectionError):
+                raise ValueError(f"cannot connect to the Ray cluster at {self.address!r}: {error}") from None
+            raise error
+        if self._thread is not None:
+            _local_worker_env = self._worker_env or None
+        check_fits(self.config, self.ray)
+        return self.ray
+
+    def close(self) -> None:
+        """Stop the Ray this session started (after it finished starting); idempotent."""
+        global _local_worker_env
+        if self._thread is None:
+            return
+        self._ready.wait()
+        if self._saved_env:
+            _restore(self._saved_env)
+            self._saved_env = {}
+        self._stop.set()
+        self._thread.join()
+        self._thread = None
+        _local_worker_env = None
+
+    def __enter__(self) -> RaySession:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
 @contextmanager
 def ray_session(config: RayConfig) -> Iterator[Any]:
     """Ray connected as ``config`` says, for the duration of the ``with`` block.
 
-    A Ray already initialised in this process (a test fixture, a notebook) is used as it
-    is and left running; one started here is shut down at the end. The tasks' resource
+    A Ray already initialised in this process is used as it is and left running; one
+    started here (see :class:`RaySession`) is shut down at the end. The tasks' resource
     requests are checked against the nodes, so a task that no node can hold is a clear
     ValueError instead of a batch that waits forever.
     """
-    global _local_worker_env
-    config.validate()
-    ray = import_ray()
-    started = False
-    if not ray.is_initialized():
-        # Inside a Ray job (`ray job submit`, a KubeRay RayJob) RAY_ADDRESS names the job's cluster.
-        address = config.address or os.environ.get("RAY_ADDRESS") or None
-        kwargs: dict[str, Any] = {"include_dashboard": False, "logging_level": logging.WARNING,
-                                  "log_to_driver": False}
-        if address is None:
-            kwargs.update(num_cpus=config.local_cpus or os.cpu_count() or 1,
-                          object_store_memory=config.local_object_store_mb * 2**20)
+    with RaySession(config) as session:
+        yield session.wait()
+
+
+def _connect(ray, config: RayConfig, address: str | None):
+    """Connect this process to Ray: the local head node it started (to stop later), or None."""
+    common: dict[str, Any] = {"logging_level": logging.WARNING, "log_to_driver": False}
+    with _quiet_thread_warning():
+        if address is not None:
+            ray.init(address=address, include_dashboard=False, **common)
+            log.info("joined Ray at %s", address)
+            return None
+        cpus = config.local_cpus or os.cpu_count() or 1
+        store = config.local_object_store_mb * 2**20
+        node = _start_local_node(cpus, store)
+        if node is None:  # a Ray without the node API used here: a plain local ray.init
+            ray.init(num_cpus=cpus, object_store_memory=store, include_dashboard=False, **common)
         else:
-            kwargs["address"] = address
-        # A local Ray's workers are forked from its raylet, which inherits this environment.
-        worker_env = config.thread_env() if address is None else {}
-        saved = {name: os.environ.get(name) for name in worker_env}
-        os.environ.update(worker_env)
-        try:
-            ray.init(**kwargs)
-        except ConnectionError as e:
-            raise ValueError(f"cannot connect to the Ray cluster at {address!r}: {e}") from None
-        finally:
-            for name, value in saved.items():
-                if value is None:
-                    os.environ.pop(name, None)
-                else:
-                    os.environ[name] = value
-        started = True
-        _local_worker_env = worker_env or None
-        log.info("started Ray %s", "locally" if address is None else f"at {address}")
+            try:
+                ray.init(address=node.address, **common)
+            except BaseException:
+                node.kill_all_processes(check_alive=False, allow_graceful=False)
+                raise
+    log.info("started a local Ray (%d CPUs)", cpus)
+    return node
+
+
+def _start_local_node(cpus: int, object_store_bytes: int):
+    """A head node without autoscaler monitor and log monitor, or None when this Ray's
+    internal node API is not the one this was written against (Ray 2.61)."""
     try:
-        check_fits(config, ray)
-        yield ray
+        from ray._private.node import Node
+        from ray._private.parameter import RayParams
+    except ImportError as e:
+        log.debug("ray.init starts the local Ray: %s", e)
+        return None
+    params_ok = {"no_monitor", "include_log_monitor"} <= set(inspect.signature(RayParams).parameters)
+    node_ok = {"head", "shutdown_at_exit", "spawn_reaper", "ray_init_cluster"} <= set(inspect.signature(Node).parameters)
+    if not (params_ok and node_ok):
+        log.debug("ray.init starts the local Ray: this Ray's RayParams/Node differ from Ray 2.61's")
+        return None
+    params = RayParams(num_cpus=cpus, object_store_memory=object_store_bytes, include_dashboard=False,
+                       no_monitor=True, include_log_monitor=False)
+    # spawn_reaper: on Linux the processes die with this thread (the kernel's parent-death
+    # signal); elsewhere a reaper process stops them if this process dies.
+    return Node(params, head=True, shutdown_at_exit=False, spawn_reaper=True, ray_init_cluster=True)
+
+
+def _restore(saved: dict[str, str | None]) -> None:
+    for name, value in saved.items():
+        if value is None:
+            os.environ.pop(name, None)
+        else:
+            os.environ[name] = value
+
+
+def _install_sigterm_exit() -> None:
+    """SIGTERM exits through the interpreter (so Ray is shut down at exit), as ``ray.init``
+    arranges when called from the main thread; a handler already set is kept."""
+    if threading.current_thread() is threading.main_thread() \
+            and signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
+        signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
+
+
+@contextmanager
+def _quiet_thread_warning() -> Iterator[None]:
+    """Drop ``ray.init``'s warning that a non-main thread sets no SIGTERM handler (the
+    session installed one on the main thread)."""
+    logger = logging.getLogger("ray._private.worker")
+    dropped = _DropMessage("SIGTERM handler is not set")
+    logger.addFilter(dropped)
+    try:
+        yield
     finally:
-        if started:
-            ray.shutdown()
-            _local_worker_env = None
+        logger.removeFilter(dropped)
+
+
+class _DropMessage(logging.Filter):
+    def __init__(self, text: str) -> None:
+        super().__init__()
+        self.text = text
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return self.text not in record.getMessage()
 
 
 def check_fits(config: RayConfig, ray) -> None:

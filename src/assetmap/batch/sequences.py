@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from assetmap import checkpoint
-from assetmap.batch.cluster import RayConfig
+from assetmap.batch.cluster import RayConfig, RaySession
 from assetmap.config import MapperConfig
 from assetmap.io.atomic import read_json, write_json
 from assetmap.io.open import check_poses
@@ -244,11 +244,12 @@ class BatchResult:
 
 def run_batch(jobs: Sequence[SequenceJob], config: MapperConfig, ray_config: RayConfig | None = None,
               force: bool = False, on_progress: Callable[[BatchProgress], None] | None = None,
-              hook: FrameHook | None = None, poll_s: float = 0.5) -> BatchResult:
+              hook: FrameHook | None = None, poll_s: float = 0.5, session: RaySession | None = None) -> BatchResult:
     """Map ``jobs`` in Ray tasks and write ``summary.json`` next to their run folders.
 
     Needs a running Ray (:func:`~assetmap.batch.cluster.ray_session`) when a sequence is
-    left to map. Finished run
+    left to map, or a ``session`` still starting: it is waited for once the library and
+    its index have been checked, so that work overlaps Ray's start-up. Finished run
     folders are skipped, and unfinished ones with a checkpoint resumed, unless ``force``
     (every sequence mapped from its first frame). The library's retrieval index is brought up to
     date first, in Ray tasks over shards of the library, so no two tasks build it.
@@ -281,12 +282,15 @@ def run_batch(jobs: Sequence[SequenceJob], config: MapperConfig, ray_config: Ray
         else:
             todo.append(dataclasses.replace(job, resume=False) if force else job)
     ray = import_ray() if todo else None
-    if ray is not None and not ray.is_initialized():
+    if ray is not None and session is None and not ray.is_initialized():
         raise ValueError("run_batch: Ray is not running (use assetmap.batch.cluster.ray_session)")
     if todo:
         library = AssetLibrary.load(assets)
         embedder = backends.build("embedder", config.retrieval.embedder, config, backends.BuildContext(library=library))
-        if AssetIndex.stale_reason(library, embedder, config.retrieval.index) is not None:  # fresh: not even loaded
+        stale = AssetIndex.stale_reason(library, embedder, config.retrieval.index) is not None  # fresh: not even loaded
+        if session is not None:
+            session.wait()
+        if stale:
             AssetIndex.update_cache(library, embedder, config.retrieval.index, embed_many=ray_embed_assets(ray_config))
     pending: dict[Any, SequenceJob] = {}
     if todo:

@@ -54,7 +54,7 @@ class Batch:
 
         from rich.progress import TextColumn
 
-        from assetmap.batch.cluster import ray_session
+        from assetmap.batch.cluster import RaySession
         from assetmap.batch.sequences import make_jobs, run_batch, to_map
         from assetmap.commands.pipeline import resolve_config
         from assetmap.console import console, progress
@@ -66,18 +66,20 @@ class Batch:
         where = "a local Ray" if self.ray.address is None else f"Ray at {self.ray.address}"
         n_todo = len(to_map(jobs, self.force))
         with ExitStack() as stack:
-            if n_todo:  # a rerun with every run finished needs no Ray
-                with console.status(f"starting {where}"):
-                    ray = stack.enter_context(ray_session(self.ray))
+            # Ray starts in the background (a rerun with every run finished needs none) while
+            # run_batch reads the library and checks its index.
+            session = stack.enter_context(RaySession(self.ray)) if n_todo else None
+            if n_todo:
+                cpus = self.ray.cpus_per_task
                 console.print(f"{n_todo} of {len(jobs)} sequences to map on {where} "
-                              f"({ray.cluster_resources().get('CPU', 0):g} CPUs, {self.ray.cpus_per_task:g} per task)")
+                              f"({cpus:g} CPU{'' if cpus == 1 else 's'} per task)")
             with progress(TextColumn("frames {task.fields[frames]}  failed {task.fields[failed]}")) as bar:
                 task = bar.add_task("batch", total=len(jobs), frames=0, failed=0)
 
                 def on_progress(p) -> None:
                     bar.update(task, completed=p.fraction, frames=p.frames_done, failed=p.failed)
 
-                result = run_batch(jobs, cfg, self.ray, force=self.force, on_progress=on_progress)
+                result = run_batch(jobs, cfg, self.ray, force=self.force, on_progress=on_progress, session=session)
         _print_summary(result)
         return 1 if result.counts["failed"] else 0
 

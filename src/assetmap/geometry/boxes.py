@@ -12,7 +12,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import linprog
 from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError
 
 from assetmap.geometry.se3 import rot_z, yaw_of
@@ -184,6 +183,8 @@ def _halfspaces(box: OrientedBox) -> np.ndarray:
 
 
 def _polyhedral_intersection_volume(a: OrientedBox, b: OrientedBox) -> float:
+    from scipy.optimize import linprog  # here, not at the top: scipy.optimize takes 0.5 s to import
+
     hs = np.vstack([_halfspaces(a), _halfspaces(b)])
     A, offsets = hs[:, :3], hs[:, 3]
     # Chebyshev centre: the point deepest inside both boxes, and how deep it is.
