@@ -99,7 +99,11 @@ def walk(n: int = 14) -> np.ndarray:
 def test_refinement_recovers_a_known_drift(office):
     T_gt = walk()
     T_odom = drifted(T_gt, yaw_deg_per_step=1.0, xy_per_step=(0.01, -0.01))
-    stage = run(render(office, T_gt, T_odom))
+    # An odometry five times worse than the default prior's (1 degree and 1.4 cm per
+    # 0.25 m step): its prior says so.
+    config = LocalizationConfig(enabled=True)
+    config.prior.yaw_deg_per_m, config.prior.xy_per_m = 4.0, 0.056
+    stage = run(render(office, T_gt, T_odom), config)
     _, _, T_o, T_r = stage.trajectory()
     e_odom = np.linalg.norm(T_o[:, :2, 3] - T_gt[:, :2, 3], axis=1)
     e_ref = np.linalg.norm(T_r[:, :2, 3] - T_gt[:, :2, 3], axis=1)
@@ -197,8 +201,10 @@ def test_frames_with_almost_no_depth_are_counted(office):
 
 def test_a_turn_in_place_keeps_position_and_fixes_yaw(office):
     T_gt = np.array([look([2.0, 2.4, 0.4], yaw) for yaw in range(0, 200, 20)])
-    T_odom = drifted(T_gt, yaw_deg_per_step=0.4)  # 2 % of each 20-degree turn: the prior's 1 sigma
-    stage = run(render(office, T_gt, T_odom))
+    T_odom = drifted(T_gt, yaw_deg_per_step=0.4)  # 2 % of each 20-degree turn ...
+    config = LocalizationConfig(enabled=True)
+    config.prior.yaw_per_rad = 0.02  # ... the prior's 1 sigma
+    stage = run(render(office, T_gt, T_odom), config)
     _, _, T_o, T_r = stage.trajectory()
     yaw = lambda T: np.degrees(np.arctan2(T[:, 1, 2], T[:, 0, 2]))  # noqa: E731
     err_odom = np.abs((yaw(T_o) - yaw(T_gt) + 180) % 360 - 180)

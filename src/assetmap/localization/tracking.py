@@ -82,17 +82,24 @@ class TrackingConfig:
 @dataclass
 class OdometryPrior:
     """The odometry increment's standard deviations (1 sigma), which weigh it against
-    the model: a floor, plus a part per metre travelled and per radian turned."""
+    the model: a floor, plus a part per metre travelled and per radian turned.
+
+    The parts per metre and per radian are those of the synthetic sensor's odometry
+    (``SensorConfig.odom_*``: 1 % of the distance, 0.4 degrees per metre, 1 % of the turn),
+    a legged robot's with an IMU; set your robot's. A prior twice as wide let the map's own
+    errors into the poses: on the lounge the tracker's yaw corrections were twice the
+    odometry's yaw error per step and the map's rotation (3-5 degrees) carried over to
+    the trajectory (docs/localization.md)."""
 
     xy_m: float = 0.003
     """Horizontal position, floor, metres."""
-    xy_per_m: float = 0.02
+    xy_per_m: float = 0.01
     """Horizontal position per metre travelled."""
     yaw_deg: float = 0.05
     """Yaw, floor, degrees."""
-    yaw_deg_per_m: float = 0.8
+    yaw_deg_per_m: float = 0.4
     """Yaw per metre travelled, degrees."""
-    yaw_per_rad: float = 0.02
+    yaw_per_rad: float = 0.01
     """Yaw per radian turned (a fraction of the turn)."""
     z_m: float = 0.005
     """Height, floor, metres (dof full)."""
