@@ -119,7 +119,10 @@ class RaySession:
     those two processes cost about 1.8 CPU-seconds to start, and the monitor takes a
     second to stop. Ray's processes are started from the session's thread, which lives
     until :meth:`close`: Linux ties a child's parent-death signal to the thread that
-    started it.
+    started it. Until :meth:`wait`, this process's environment holds the tasks'
+    thread-pool sizes (the raylet inherits them), so a library this process loads in the
+    meantime sizes its own pools from them: harmless for a driver that only reads the
+    library and assembles index rows.
     """
 
     def __init__(self, config: RayConfig) -> None:
