@@ -79,11 +79,11 @@ def test_task_options_carry_resources_retries_and_threads(monkeypatch):
 
 SESSION_CHECK = """
 import os, psutil
-from assetmap.batch.cluster import RayConfig, RaySession
+from assetmap.batch.cluster import THREAD_VARIABLES, RayConfig, RaySession
 session = RaySession(RayConfig(local_cpus=2, memory_gb_per_task=0.5))
 ready_at_once = session.ready
 ray = session.wait()
-env = {n: os.environ.get(n) for n in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
+env = {n: os.environ.get(n) for n in THREAD_VARIABLES}
 worker_env = ray.get(ray.remote(lambda: os.environ.get("OPENBLAS_NUM_THREADS")).remote())
 children = [" ".join(p.cmdline()) for p in psutil.Process().children(recursive=True)]
 session.close()

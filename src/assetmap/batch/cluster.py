@@ -178,9 +178,7 @@ class RaySession:
         can hold a task."""
         global _local_worker_env
         self._ready.wait()
-        if self._saved_env:
-            _restore(self._saved_env)
-            self._saved_env = {}
+        self._restore_env()
         if self._error is not None:
             error, self._error = self._error, None
             self.close()
@@ -198,13 +196,20 @@ class RaySession:
         if self._thread is None:
             return
         self._ready.wait()
-        if self._saved_env:
-            _restore(self._saved_env)
-            self._saved_env = {}
+        self._restore_env()
         self._stop.set()
         self._thread.join()
         self._thread = None
         _local_worker_env = None
+
+    def _restore_env(self) -> None:
+        """Put back the thread variables set for the raylet (once)."""
+        for name, value in self._saved_env.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
+        self._saved_env = {}
 
     def __enter__(self) -> RaySession:
         return self
@@ -270,14 +275,6 @@ def _start_local_node(cpus: int, object_store_bytes: int):
     return Node(params, head=True, shutdown_at_exit=False, spawn_reaper=True, ray_init_cluster=True)
 
 
-def _restore(saved: dict[str, str | None]) -> None:
-    for name, value in saved.items():
-        if value is None:
-            os.environ.pop(name, None)
-        else:
-            os.environ[name] = value
-
-
 def _install_sigterm_exit() -> None:
     """SIGTERM exits through the interpreter (so Ray is shut down at exit), as ``ray.init``
     arranges when called from the main thread; a handler already set is kept."""
@@ -291,21 +288,15 @@ def _quiet_thread_warning() -> Iterator[None]:
     """Drop ``ray.init``'s warning that a non-main thread sets no SIGTERM handler (the
     session installed one on the main thread)."""
     logger = logging.getLogger("ray._private.worker")
-    dropped = _DropMessage("SIGTERM handler is not set")
+
+    def dropped(record: logging.LogRecord) -> bool:
+        return "SIGTERM handler is not set" not in record.getMessage()
+
     logger.addFilter(dropped)
     try:
         yield
     finally:
         logger.removeFilter(dropped)
-
-
-class _DropMessage(logging.Filter):
-    def __init__(self, text: str) -> None:
-        super().__init__()
-        self.text = text
-
-    def filter(self, record: logging.LogRecord) -> bool:
-        return self.text not in record.getMessage()
 
 
 def check_fits(config: RayConfig, ray) -> None:
