@@ -261,3 +261,29 @@ def test_assets_that_stand_on_furniture_are_never_stood_on_the_floor(tmp_path):
     assert "monitor" not in fitted()
     assert fitted(label="monitor") == []
     assert "monitor" in fitted(fit_z=True)
+
+
+@pytest.mark.parametrize("fit_z", [False, True])
+def test_the_batched_coarse_icp_follows_every_start_as_the_single_start_icp_would(fit_z):
+    """All starts of a candidate run at once (one set of array operations per iteration);
+    each must take the steps, stop where and score what the one-start ICP does."""
+    import importlib
+
+    reg_mod = importlib.import_module("assetmap.registration.register")
+    rng = np.random.default_rng(5)
+    config = RegistrationConfig()
+    mesh = toy_mesh("chair", {"w": 0.48, "d": 0.5, "back_h": 0.5})
+    points, _, views = observe(mesh, yaw_transform(0.9, [0.4, -0.3, 0.0]), rng, n_views=3, noise_m=0.004)
+    slot = prepare_slot(points, config, views, rng)
+    model = AssetModel.from_mesh(mesh, config, "chair", rng)
+    starts = reg_mod._yaw_starts(slot, model, 1.0, config)
+    yaws, ts = np.array([y for y, _ in starts]), np.array([t for _, t in starts])
+    schedule = reg_mod._schedule([0.25, 0.12, 0.06], 15)
+    for P, distances in ((slot.coarse, schedule[:5]), (slot.coarse, schedule[10:]), (slot.points, [0.03] * 8)):
+        one = [reg_mod._icp(P, model, y, t, 1.0, distances, fit_z, slot, config) for y, t in zip(yaws, ts, strict=True)]
+        by, bt = reg_mod._icp_batch(P, model, yaws, ts, 1.0, distances, fit_z, slot, config)
+        np.testing.assert_allclose(by, [y for y, _ in one], atol=1e-9)
+        np.testing.assert_allclose(bt, [t for _, t in one], atol=1e-9)
+        assert np.ptp(by) > 0.1  # the starts did not all collapse to one pose: each was followed
+    scores = reg_mod._quick_scores(slot, model, by, bt, 1.0, config, slot.points)
+    assert scores.max() > 0.5 and scores.min() < scores.max()

@@ -311,30 +311,19 @@ class WorldVolume:
         kfs = self.keyframes
         if max_keyframes is not None and len(kfs) > max_keyframes:
             if near is not None:
-                dist = [float(np.linalg.norm(k.T_world_cam[:3, 3] - near)) for k in kfs]
+                dist = np.linalg.norm(np.array([k.T_world_cam[:3, 3] for k in kfs]) - near, axis=1)
                 kfs = [kfs[i] for i in sorted(np.argsort(dist, kind="stable")[:max_keyframes])]
             else:
                 kfs = [kfs[i] for i in np.linspace(0, len(kfs) - 1, max_keyframes).round().astype(int)]
-        for kf in kfs:
-            R, t = kf.T_world_cam[:3, :3], kf.T_world_cam[:3, 3]
-            cam = (pts - t) @ R
-            z = cam[:, 2]
-            front = z > 0.1
-            if not front.any():
-                continue
-            u = np.full(len(pts), -1)
-            v = np.full(len(pts), -1)
-            u[front] = np.floor(kf.K[0, 0] * cam[front, 0] / z[front] + kf.K[0, 2] + 0.5).astype(int)
-            v[front] = np.floor(kf.K[1, 1] * cam[front, 1] / z[front] + kf.K[1, 2] + 0.5).astype(int)
-            h, w = kf.depth_m.shape
-            inside = front & (u >= 0) & (u < w) & (v >= 0) & (v < h)
-            if not inside.any():
-                continue
+        if not kfs or not len(pts):
+            return FreeSpace(through, in_view)
+        margin = self.config.free_margin_m
+        for kf, z, u, v, inside in _projected(kfs, pts):
             d = np.zeros(len(pts), np.float32)
             d[inside] = kf.nearest_m[v[inside], u[inside]]
             valid = inside & (d > 0)
             in_view += valid
-            through += valid & (d > z + self.config.free_margin_m + 0.03 * z)
+            through += valid & (d > z + margin + 0.03 * z)
         return FreeSpace(through, in_view)
 
     def seen_empty(self, points_world: np.ndarray, max_keyframes: int = 48) -> np.ndarray:
@@ -351,19 +340,12 @@ class WorldVolume:
         if len(pts) == 0 or not self.keyframes:
             return []
         out = []
-        for kf in self.keyframes:
-            cam = (pts - kf.T_world_cam[:3, 3]) @ kf.T_world_cam[:3, :3]
-            z = cam[:, 2]
-            front = z > 0.1
-            if np.count_nonzero(front) < min_fraction * len(pts):
+        for kf, z, u, v, inside in _projected(self.keyframes, pts):
+            if np.count_nonzero(inside) < min_fraction * len(pts):
                 continue
-            u = np.floor(kf.K[0, 0] * cam[front, 0] / z[front] + kf.K[0, 2] + 0.5).astype(int)
-            v = np.floor(kf.K[1, 1] * cam[front, 1] / z[front] + kf.K[1, 2] + 0.5).astype(int)
-            h, w = kf.depth_m.shape
-            inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
-            d = np.zeros(len(u), np.float32)
+            d = np.zeros(len(pts), np.float32)
             d[inside] = kf.depth_m[v[inside], u[inside]]
-            seen = inside & (np.abs(d - z[front]) < tolerance_m)
+            seen = inside & (np.abs(d - z) < tolerance_m)
             if np.count_nonzero(seen) >= min_fraction * len(pts):
                 out.append(kf)
         return out
@@ -478,3 +460,26 @@ def _integration_intrinsics(K: np.ndarray) -> np.ndarray:
     K[0, 2] += 0.5
     K[1, 2] += 0.5
     return K
+
+
+def _projected(keyframes: list[Keyframe], pts: np.ndarray):
+    """For each keyframe with some of (N, 3) world points ``pts`` in its image: (keyframe,
+    depth z, pixel column u, pixel row v, inside), each (N,); ``inside``: in front of the
+    camera and within the image. Keyframes are projected in groups, each at once (a
+    bounded keyframes x points block)."""
+    group = max(1, 2_000_000 // max(len(pts), 1))
+    for g in range(0, len(keyframes), group):
+        part = keyframes[g:g + group]
+        T = np.array([k.T_world_cam for k in part])
+        K = np.array([k.K for k in part])
+        cam = (pts[None, :, :] - T[:, None, :3, 3]) @ T[:, :3, :3]
+        z = cam[..., 2]
+        front = z > 0.1
+        zf = np.where(front, z, 1.0)
+        u = np.floor(K[:, 0, 0, None] * cam[..., 0] / zf + K[:, 0, 2, None] + 0.5).astype(np.int64)
+        v = np.floor(K[:, 1, 1, None] * cam[..., 1] / zf + K[:, 1, 2, None] + 0.5).astype(np.int64)
+        for i, kf in enumerate(part):
+            h, w = kf.depth_m.shape
+            inside = front[i] & (u[i] >= 0) & (u[i] < w) & (v[i] >= 0) & (v[i] < h)
+            if inside.any():
+                yield kf, z[i], u[i], v[i], inside

@@ -240,9 +240,10 @@ def _split_at_top(part: SurfaceVoxels, nodes: np.ndarray, floor: float, voxel_m:
     return [part.select(table), *pieces] if np.count_nonzero(table) >= cfg.min_voxels else pieces
 
 
-def _graph(nodes: np.ndarray):
-    """The 26-neighbour adjacency (CSR) of sorted unique packed voxel keys."""
-    from scipy.sparse import csr_matrix
+def _graph(nodes: np.ndarray, symmetric: bool = True):
+    """The 26-neighbour adjacency (CSR) of sorted unique packed voxel keys; each link once
+    (from the smaller key) unless ``symmetric``."""
+    from scipy.sparse import coo_matrix
 
     n = len(nodes)
     rows, cols = [], []
@@ -252,8 +253,9 @@ def _graph(nodes: np.ndarray):
         rows.append(np.flatnonzero(hit))
         cols.append(j[hit])
     r, c = np.concatenate(rows), np.concatenate(cols)
-    data = np.ones(2 * len(r))
-    return csr_matrix((data, (np.concatenate([r, c]), np.concatenate([c, r]))), shape=(n, n))
+    if symmetric:
+        r, c = np.concatenate([r, c]), np.concatenate([c, r])
+    return coo_matrix((np.ones(len(r), np.int8), (r, c)), shape=(n, n)).tocsr()
 
 
 def _largest_region(xy: np.ndarray, cell: float, min_area_m2: float, close: int = 0,
@@ -341,7 +343,7 @@ def _behind_walls(points: np.ndarray, structure: FusedStructure) -> np.ndarray:
 
 def _components(nodes: np.ndarray) -> np.ndarray:
     """Labels of the 26-connected components of sorted unique packed voxel keys."""
-    return connected_components(_graph(nodes), directed=False)[1]
+    return connected_components(_graph(nodes, symmetric=False), directed=False)[1]
 
 
 def _classify(part: SurfaceVoxels, structure: FusedStructure, cfg: VolumeSegmenterConfig) -> str | None:

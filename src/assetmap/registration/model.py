@@ -93,14 +93,13 @@ class AssetModel:
     def nearest(self, q: np.ndarray, d_max: float) -> tuple[np.ndarray, np.ndarray]:
         """Approximate nearest samples of (N, 3) asset-frame points: (distances, indices).
 
-        Distances beyond ``d_max`` are inf. Within ``GRID_MARGIN_M`` of the asset a lookup
-        table (a sample of the nearest occupied 1.5 cm cell, built once by a distance
+        Distances beyond ``d_max`` are inf. Within ``GRID_MARGIN_M`` of the asset's bounds a
+        lookup table (a sample of the nearest occupied 1.5 cm cell, built once by a distance
         transform) replaces the k-d tree: the sample returned may be up to about a cell
-        farther than the true nearest, which ICP iterations tolerate; use ``tree`` for
-        exact distances.
+        farther than the true nearest, which ICP iterations tolerate; points outside the
+        table (only a ``d_max`` beyond its margin can reach the asset from there) go to the
+        k-d tree. Use ``tree`` for exact distances.
         """
-        if d_max > GRID_MARGIN_M:
-            return self.tree.query(q, distance_upper_bound=d_max)
         if self._grid is None:
             self._grid = _nearest_grid(self.points)
         origin, shape, table = self._grid
@@ -115,6 +114,9 @@ class AssetModel:
         rows = np.flatnonzero(inside)[near]
         dist[rows] = d[near]
         idx[rows] = j[near]
+        if d_max > GRID_MARGIN_M and not inside.all():
+            outside = np.flatnonzero(~inside)
+            dist[outside], idx[outside] = self.tree.query(q[outside], distance_upper_bound=d_max)
         return dist, idx
 
     def yaw_symmetry(self, tol_m: float = 0.01) -> int:

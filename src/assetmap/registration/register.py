@@ -195,11 +195,11 @@ def register_finish(slot: SlotCloud, model: AssetModel, coarse: CoarseFit, confi
     head, tail = fine_iters[: len(fine_iters) // 3], fine_iters[len(fine_iters) // 3:]
     best: tuple[float, Registration] | None = None
     for scale in dict.fromkeys(st[0] for st in coarse.states):
-        states = []
-        for _, yaw0, t0 in (st for st in coarse.states if st[0] == scale):
-            yaw0, t0 = _icp(slot.points, model, yaw0, t0, scale, head, config.fit_z, slot, config)
-            states.append((_quick_score(slot, model, yaw0, t0, scale, config, slot.points), yaw0, t0))
-        _, yaw0, t0 = max(states, key=lambda x: x[0])
+        starts = [st for st in coarse.states if st[0] == scale]
+        yaws, ts = _icp_batch(slot.points, model, np.array([st[1] for st in starts]),
+                              np.array([st[2] for st in starts]), scale, head, config.fit_z, slot, config)
+        best_start = int(np.argmax(_quick_scores(slot, model, yaws, ts, scale, config, slot.points)))
+        yaw0, t0 = float(yaws[best_start]), ts[best_start]
         cand = _refine_and_score(slot, model, yaw0, t0, scale, tail, config, aid)
         if best is None or cand[0] > best[0]:
             best = cand
@@ -240,10 +240,10 @@ def _coarse(slot: SlotCloud, model: AssetModel, scale: float,
     schedule = _schedule([d * widen for d in config.coarse_distances_m], config.coarse_iterations)
     chunks = [list(c) for c in np.array_split(np.asarray(schedule), 3)] if schedule else [[]]
     for i, chunk in enumerate(chunks):
-        ranked = []
-        for yaw, t in states:
-            yaw, t = _icp(slot.coarse, model, yaw, t, scale, chunk, config.fit_z, slot, config)
-            ranked.append((_quick_score(slot, model, yaw, t, scale, config), yaw, t))
+        yaws, ts = _icp_batch(slot.coarse, model, np.array([y for y, _ in states]),
+                              np.array([t for _, t in states]), scale, chunk, config.fit_z, slot, config)
+        scores = _quick_scores(slot, model, yaws, ts, scale, config)
+        ranked = [(float(q), float(y), t) for q, y, t in zip(scores, yaws, ts, strict=True)]
         ranked.sort(key=lambda c: -c[0])
         keep = config.refine_top if i == len(chunks) - 1 else max(config.refine_top, (len(ranked) + 1) // 2)
         states = [(y, t) for _, y, t in ranked[:keep]]
@@ -399,17 +399,23 @@ def _facing(slot: SlotCloud, model: AssetModel, R: np.ndarray, t: np.ndarray, sc
             config: RegistrationConfig) -> np.ndarray:
     """(S,) bool over ``model.sub``: asset samples inside a slot camera's field of view and facing it (no occlusion test)."""
     pw = (model.sub_points * scale) @ R.T + t
-    tan_h, tan_v = np.tan(np.radians(config.camera_hfov_deg) / 2), np.tan(np.radians(config.camera_vfov_deg) / 2)
+    return _in_view(slot, pw, model.sub_normals @ R.T if model.has_normals else None, config)
+
+
+def _in_view(slot: SlotCloud, pw: np.ndarray, nw: np.ndarray | None, config: RegistrationConfig) -> np.ndarray:
+    """(N,) bool: world points ``pw`` inside some slot camera's field of view and range,
+    facing it when their normals ``nw`` are given."""
     if len(slot.cams) == 0:
         return np.zeros(len(pw), bool)
-    # Every camera at once: (V, S, 3) offsets from each camera to each sample.
-    rel = pw[None, :, :] - slot.cams[:, None, :3, 3]
-    pc = rel @ slot.cams[:, :3, :3]
+    tan_h, tan_v = np.tan(np.radians(config.camera_hfov_deg) / 2), np.tan(np.radians(config.camera_vfov_deg) / 2)
+    # Camera coordinates of every point in every view, by one product: (N, V, 3).
+    R_wc, c_w = slot.cams[:, :3, :3], slot.cams[:, :3, 3]
+    pc = (pw @ R_wc.transpose(1, 0, 2).reshape(3, -1)).reshape(len(pw), -1, 3) - np.einsum("vj,vjk->vk", c_w, R_wc)
     z = pc[..., 2]
     ok = (z > 0.05) & (np.abs(pc[..., 0]) < tan_h * z) & (np.abs(pc[..., 1]) < tan_v * z) & (z < config.max_range_m)
-    if model.has_normals:
-        ok &= np.einsum("ij,vij->vi", model.sub_normals @ R.T, -rel) > 0
-    return ok.any(axis=0)
+    if nw is not None:
+        ok &= nw @ c_w.T > np.einsum("ij,ij->i", nw, pw)[:, None]  # facing: n . (camera - point) > 0
+    return ok.any(axis=1)
 
 
 def _fit(P: np.ndarray, model: AssetModel, yaw: float, t: np.ndarray, scale: float,
@@ -428,21 +434,194 @@ def _fit(P: np.ndarray, model: AssetModel, yaw: float, t: np.ndarray, scale: flo
     return float(ok.mean()), float(np.sqrt(np.mean(dist[ok] ** 2)))
 
 
-def _quick_score(slot: SlotCloud, model: AssetModel, yaw: float, t: np.ndarray, scale: float,
-                 config: RegistrationConfig, points: np.ndarray | None = None) -> float:
-    """The registration score on ``points`` (default: the coarse subsample), with coverage
-    from facing samples only (no ray casting)."""
-    fit, rmse = _fit(slot.coarse if points is None else points, model, yaw, t, scale, config.inlier_m, exact=False)
-    quality = fit * (1 - (rmse / config.inlier_m) ** 2)
+# -- several starts at once ---------------------------------------------------------------
+# The coarse stage runs a handful of short ICPs from every start of every candidate; each
+# iteration is a few small array operations, so their per-call cost dominates. These run
+# all starts of one candidate (same points, scale and schedule) in one set of operations
+# per iteration, each start following the iterations :func:`_icp` would run for it.
+
+
+def _rotations(yaws: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(cos, sin) of (S,) yaws, each (S, 1) for broadcasting over points."""
+    return np.cos(yaws)[:, None], np.sin(yaws)[:, None]
+
+
+def _rotate(X: np.ndarray, c: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Points ``X`` (..., 3) turned about z by the yaws of cosines ``c`` and sines ``s``,
+    which broadcast against ``X[..., 0]``: (S, 1) turns shared (N, 3) points by each of S
+    yaws, (S, N, 3); (N,) turns each point by its own, (N, 3)."""
+    out = np.empty(np.broadcast_shapes(X.shape[:-1], np.shape(c)) + (3,))
+    out[..., 0] = c * X[..., 0] - s * X[..., 1]
+    out[..., 1] = s * X[..., 0] + c * X[..., 1]
+    out[..., 2] = X[..., 2]
+    return out
+
+
+def _to_asset_batch(P: np.ndarray, yaws: np.ndarray, ts: np.ndarray, scale: float) -> np.ndarray:
+    """:func:`_to_asset` of (N, 3) world points for every (yaw, t): (S, N, 3)."""
+    c, s = _rotations(yaws)
+    d = P[None, :, :] - ts[:, None, :]
+    q = np.empty_like(d)
+    q[..., 0] = c * d[..., 0] + s * d[..., 1]
+    q[..., 1] = -s * d[..., 0] + c * d[..., 1]
+    q[..., 2] = d[..., 2]
+    return q / scale
+
+
+def _facing_batch(slot: SlotCloud, model: AssetModel, yaws: np.ndarray, ts: np.ndarray, scale: float,
+                  config: RegistrationConfig, samples: slice = slice(None)) -> np.ndarray:
+    """:func:`_facing` for every (yaw, t): (S, M) bool over ``model.sub`` (or over its
+    ``samples``)."""
+    sub_points, sub_normals = model.sub_points[samples], model.sub_normals[samples]
+    if len(slot.cams) == 0:
+        return np.zeros((len(yaws), len(sub_points)), bool)
+    c, s = _rotations(yaws)
+    pw = (_rotate(sub_points * scale, c, s) + ts[:, None, :]).reshape(-1, 3)
+    nw = _rotate(sub_normals, c, s).reshape(-1, 3) if model.has_normals else None
+    return _in_view(slot, pw, nw, config).reshape(len(yaws), -1)
+
+
+def _first_facing(slot: SlotCloud, model: AssetModel, yaws: np.ndarray, ts: np.ndarray, scale: float,
+                  config: RegistrationConfig, n: int) -> np.ndarray:
+    """(S, M) bool: the first ``n`` facing samples of ``model.sub`` (in index order) for
+    each (yaw, t); tested a block of samples at a time until each start has its ``n``."""
+    out = np.zeros((len(yaws), len(model.sub_points)), bool)
+    need = np.arange(len(yaws))
+    lo, block = 0, 4 * n
+    while len(need) and lo < len(model.sub_points):
+        hi = min(lo + block, len(model.sub_points))
+        found = _facing_batch(slot, model, yaws[need], ts[need], scale, config, slice(lo, hi))
+        found &= np.cumsum(found, axis=1) + out[need].sum(axis=1, keepdims=True) <= n
+        out[need, lo:hi] = found
+        need = need[out[need].sum(axis=1) < n]
+        lo = hi
+    return out
+
+
+def _icp_batch(P: np.ndarray, model: AssetModel, yaws: np.ndarray, ts: np.ndarray, scale: float,
+               distances: Sequence[float], fit_z: bool, slot: SlotCloud,
+               config: RegistrationConfig) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_icp` (lookup-table nearest samples, no exact iterations) from (S,) yaws and
+    (S, 3) translations at once: the refined (yaws, translations). Point-to-plane only;
+    point-to-point runs each start through :func:`_icp`."""
+    yaws = np.asarray(yaws, dtype=np.float64).copy()
+    ts = np.asarray(ts, dtype=np.float64).reshape(-1, 3).copy()
+    if config.icp_metric != "point_to_plane" or not model.has_normals:
+        for i in range(len(yaws)):
+            yaws[i], ts[i] = _icp(P, model, yaws[i], ts[i], scale, distances, fit_z, slot, config)
+        return yaws, ts
+    n, k = len(P), 4 if fit_z else 3
+    reverse = config.reverse_weight > 0 and len(slot.cams) > 0
+    n_vis = max(n // 2, 20)  # at most half as many reverse pairs as forward ones, as in _icp
+    vis = np.zeros((len(yaws), len(model.sub_points)), bool)
+    active = np.ones(len(yaws), bool)
+    sw = np.sqrt(config.plane_point_weight)
+    for it, d_max in enumerate(distances):
+        act = np.flatnonzero(active)
+        if not len(act):
+            break
+        dist, idx = model.nearest(_to_asset_batch(P, yaws[act], ts[act], scale).reshape(-1, 3), d_max / scale)
+        ok = np.isfinite(dist).reshape(len(act), n)
+        n_fwd = ok.sum(axis=1)
+        active[act[n_fwd < 3]] = False  # lost its pairs: stays where it is
+        keep = n_fwd >= 3
+        act, ok, n_fwd = act[keep], ok[keep], n_fwd[keep]
+        if not len(act):
+            break
+        row, col = np.nonzero(ok)
+        mi = idx.reshape(-1, n)[keep][row, col]
+        sid, M, N, Pk, w = row, model.points[mi] * scale, model.normals[mi], P[col], np.ones(len(row))
+        if reverse:
+            if it % 3 == 0:
+                vis[act] = _first_facing(slot, model, yaws[act], ts[act], scale, config, n_vis)
+            vrow, vcol = np.nonzero(vis[act])
+            if len(vrow):
+                vp = model.sub_points[vcol] * scale
+                world = _rotate(vp, np.cos(yaws[act])[vrow], np.sin(yaws[act])[vrow]) + ts[act][vrow]
+                dr, ir = slot.tree.query(world, distance_upper_bound=d_max)
+                okr = np.isfinite(dr)
+                n_rev = np.bincount(vrow[okr], minlength=len(act))
+                if okr.any():
+                    rrow = vrow[okr]
+                    sid = np.concatenate([sid, rrow])
+                    M = np.concatenate([M, vp[okr]])
+                    N = np.concatenate([N, model.sub_normals[vcol[okr]]])
+                    Pk = np.concatenate([Pk, slot.dense[ir[okr]]])
+                    w = np.concatenate([w, config.reverse_weight * n_fwd[rrow] / n_rev[rrow]])
+        delta = _plane_steps(yaws[act], ts[act], sid, M, N, Pk, w, fit_z, sw, k)
+        yaws[act] += delta[:, 0]
+        ts[act, 0] += delta[:, 1]
+        ts[act, 1] += delta[:, 2]
+        if fit_z:
+            ts[act, 2] += delta[:, 3]
+        active[act[(np.abs(delta[:, 0]) < 2e-4) & (np.linalg.norm(delta[:, 1:], axis=1) < 2e-4)]] = False
+    return yaws, ts
+
+
+def _plane_steps(yaws: np.ndarray, ts: np.ndarray, sid: np.ndarray, M: np.ndarray, N: np.ndarray,
+                 Pk: np.ndarray, w: np.ndarray, fit_z: bool, sw: float, k: int) -> np.ndarray:
+    """:func:`_plane_step` for several starts: pair ``i`` belongs to start ``sid[i]``;
+    returns each start's (d yaw, d tx, d ty[, d tz]).
+
+    The normal equations are summed per start from per-pair products: the plane row
+    ``a = (n . dM, nx, ny[, nz])`` gives ``a a^T`` and ``a r``; the two horizontal point
+    rows (weight ``sw ** 2``) give fixed patterns in ``dM`` and the offsets."""
+    c, s = np.cos(yaws)[sid], np.sin(yaws)[sid]
+    rel, nw = _rotate(M, c, s), _rotate(N, c, s)
+    diff = rel + ts[sid] - Pk
+    dmx, dmy = -rel[:, 1], rel[:, 0]  # d(R m)_xy / d yaw
+    a = np.stack([nw[:, 0] * dmx + nw[:, 1] * dmy, nw[:, 0], nw[:, 1], nw[:, 2]][:k])  # (k, P)
+    r = np.einsum("ij,ij->i", nw, diff)
+    upper = np.triu_indices(k)
+    rows = np.concatenate([a[upper[0]] * a[upper[1]], a * r,
+                           np.stack([dmx * dmx + dmy * dmy, dmx, dmy, np.ones(len(M)),
+                                     dmx * diff[:, 0] + dmy * diff[:, 1], diff[:, 0], diff[:, 1]])])
+    one_hot = np.zeros((len(M), len(yaws)))
+    one_hot[np.arange(len(M)), sid] = w
+    sums = (rows @ one_hot).T  # (S, quantities): every start's weighted sums
+    n_up = len(upper[0])
+    H = np.zeros((len(yaws), k, k))
+    H[:, upper[0], upper[1]] = sums[:, :n_up]
+    H[:, upper[1], upper[0]] = sums[:, :n_up]
+    g = sums[:, n_up:n_up + k].copy()
+    pw = sw * sw
+    sq, sx, sy, sw1, gq, gx, gy = (sums[:, n_up + k + i] * pw for i in range(7))
+    H[:, 0, 0] += sq
+    H[:, 0, 1] += sx
+    H[:, 1, 0] += sx
+    H[:, 0, 2] += sy
+    H[:, 2, 0] += sy
+    H[:, 1, 1] += sw1
+    H[:, 2, 2] += sw1
+    g[:, 0] += gq
+    g[:, 1] += gx
+    g[:, 2] += gy
+    H += 1e-9 * np.eye(k)
+    return -np.linalg.solve(H, g[:, :, None])[:, :, 0]
+
+
+def _quick_scores(slot: SlotCloud, model: AssetModel, yaws: np.ndarray, ts: np.ndarray, scale: float,
+                  config: RegistrationConfig, points: np.ndarray | None = None) -> np.ndarray:
+    """The registration score of each (yaw, t) on ``points`` (default: the coarse
+    subsample), with coverage from facing samples only (no ray casting): (S,)."""
+    P = slot.coarse if points is None else points
+    inlier = config.inlier_m
+    dist, _ = model.nearest(_to_asset_batch(P, yaws, ts, scale).reshape(-1, 3), inlier / scale)
+    dist = dist.reshape(len(yaws), len(P)) * scale
+    ok = dist < inlier
+    count = ok.sum(axis=1)
+    rmse = np.where(count > 0, np.sqrt(np.where(ok, dist, 0.0) ** 2 @ np.ones(len(P)) / np.maximum(count, 1)), inlier)
+    quality = ok.mean(axis=1) * (1 - (rmse / inlier) ** 2)
     if len(slot.cams) == 0:
         return quality
-    c, s = np.cos(yaw), np.sin(yaw)
-    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    vis = _facing(slot, model, R, t, scale, config)
-    if not vis.any():
-        return 0.0
-    dist, _ = slot.tree.query((model.sub_points[vis] * scale) @ R.T + t, distance_upper_bound=config.inlier_m)
-    return quality * float((dist < np.inf).mean()) ** config.coverage_exponent
+    vis = _facing_batch(slot, model, yaws, ts, scale, config)
+    vrow, vcol = np.nonzero(vis)
+    world = _rotate(model.sub_points[vcol] * scale, np.cos(yaws)[vrow], np.sin(yaws)[vrow]) + ts[vrow]
+    dr, _ = slot.tree.query(world, distance_upper_bound=inlier)
+    n_vis = vis.sum(axis=1)
+    near = np.bincount(vrow[np.isfinite(dr)], minlength=len(yaws))
+    coverage = near / np.maximum(n_vis, 1)
+    return np.where(n_vis > 0, quality * coverage ** config.coverage_exponent, 0.0)
 
 
 def _refine_and_score(slot: SlotCloud, model: AssetModel, yaw: float, t: np.ndarray, scale: float,
@@ -613,21 +792,21 @@ def _yaw_starts(slot: SlotCloud, model: AssetModel, scale: float,
             lateral_s = 0.5 * float(np.percentile(sv, 2) + np.percentile(sv, 98))
         else:
             u = None
-    for k in range(config.n_yaw_starts):
-        yaw = 2 * np.pi * k / config.n_yaw_starts
-        c, s = np.cos(yaw), np.sin(yaw)
-        R2 = np.array([[c, -s], [s, c]])
-        if u is not None:
-            # Align the asset's front-most extent toward the cameras and its lateral centre
-            # with the slot's: a partial view shows its near face and full width reliably.
-            m2 = (model.sub_points[:, :2] * scale) @ R2.T
-            mu, mv = m2 @ u, m2 @ v
-            front_m = float(np.percentile(mu, 98))
-            lateral_m = 0.5 * float(np.percentile(mv, 2) + np.percentile(mv, 98))
-            txy = u * (front_s - front_m) + v * (lateral_s - lateral_m)
-        else:
-            txy = pc[:2] - R2 @ model.sub_points[:, :2].mean(axis=0) * scale
-        starts.append((yaw, np.array([txy[0], txy[1], slot.floor_z])))
+    yaws = 2 * np.pi * np.arange(config.n_yaw_starts) / config.n_yaw_starts
+    c, s = np.cos(yaws), np.sin(yaws)
+    R2 = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)  # (Y, 2, 2)
+    if u is not None:
+        # Align the asset's front-most extent toward the cameras and its lateral centre
+        # with the slot's: a partial view shows its near face and full width reliably.
+        m2 = (model.sub_points[:, :2] * scale) @ R2.transpose(0, 2, 1)  # (Y, M, 2)
+        mu, mv = m2 @ u, m2 @ v
+        front_m = np.percentile(mu, 98, axis=1)
+        lateral_m = 0.5 * (np.percentile(mv, 2, axis=1) + np.percentile(mv, 98, axis=1))
+        txy = u * (front_s - front_m)[:, None] + v * (lateral_s - lateral_m)[:, None]
+    else:
+        txy = pc[:2] - R2 @ (model.sub_points[:, :2].mean(axis=0) * scale)
+    for yaw, (x, y) in zip(yaws, txy, strict=True):
+        starts.append((float(yaw), np.array([x, y, slot.floor_z])))
     return starts
 
 
