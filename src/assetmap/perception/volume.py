@@ -319,9 +319,20 @@ def _shell(object_points: np.ndarray, occupied: np.ndarray, structure: FusedStru
             behind[idx[~wall]] = True
     cand = occupied[behind & keep]
     if len(cand) and len(object_points):
-        dist, _ = cKDTree(object_points).query(cand, distance_upper_bound=radius_m)
+        dist, _ = cKDTree(_near_cells(object_points, cand, radius_m)).query(cand, distance_upper_bound=radius_m)
         keep[np.flatnonzero(behind & keep)[~np.isfinite(dist)]] = False
     return occupied[keep]
+
+
+def _near_cells(points: np.ndarray, targets: np.ndarray, radius_m: float) -> np.ndarray:
+    """The ``points`` in or next to a ``radius_m`` cell holding a target: every point
+    within ``radius_m`` of a target is among them (a smaller tree to query)."""
+    from assetmap.geometry.voxels import pack_keys, voxel_keys
+
+    offsets = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)], np.int64)
+    cells = np.unique(pack_keys((voxel_keys(targets, radius_m)[:, None, :] + offsets).reshape(-1, 3)))
+    near = points[np.isin(pack_keys(voxel_keys(points, radius_m)), cells)]
+    return near if len(near) else points[:1]
 
 
 structure_depth_m = 0.25
@@ -363,7 +374,9 @@ def _classify(part: SurfaceVoxels, structure: FusedStructure, cfg: VolumeSegment
         return None
     for wall in structure.walls:
         d = wall.distance(p)
-        if np.percentile(np.abs(d), 95) > cfg.door_depth_m or not _beside(wall, p):
+        ad = np.abs(d)
+        # Most parts stand far from most walls: all their points beyond the depth settle it.
+        if ad.min() > cfg.door_depth_m or np.percentile(ad, 95) > cfg.door_depth_m or not _beside(wall, p):
             continue
         if np.mean(np.abs(part.normals @ wall.normal) > 0.8) < 0.5:
             continue  # not facing along the wall: furniture against it
@@ -380,7 +393,8 @@ def _column(points: np.ndarray, floor: float, cfg: VolumeSegmenterConfig) -> boo
     ``column_width_m`` along both principal axes of their footprint (2nd to 98th
     percentile). Nothing the mapper fits is shaped so: the tallest chairs stop near 1.2 m,
     and storage is deeper and wider."""
-    if np.percentile(points[:, 2], 98) - floor < cfg.column_height_m:
+    top = points[:, 2].max()  # the 98th percentile is at most the top: most parts stop there
+    if top - floor < cfg.column_height_m or np.percentile(points[:, 2], 98) - floor < cfg.column_height_m:
         return False
     xy = points[:, :2] - points[:, :2].mean(axis=0)
     _, axes = np.linalg.eigh(np.cov(xy.T))
@@ -433,10 +447,11 @@ def _flush_doors(surface: SurfaceVoxels, wall_mask: np.ndarray, structure: Fused
         ref = np.median(mean[body], axis=0)
         odd = occupied & (np.linalg.norm(mean - ref, axis=1) > cfg.door_colour_distance)
         labels, n = ndimage.label(odd.reshape(shape), structure=np.ones((3, 3), bool))
+        sizes = np.bincount(labels.ravel(), minlength=n + 1)
         for lab in range(1, n + 1):
-            cells = np.flatnonzero(labels.ravel() == lab)
-            if len(cells) * cell * cell < 0.3:  # under a third of a door's area
+            if sizes[lab] * cell * cell < 0.3:  # under a third of a door's area
                 continue
+            cells = np.flatnonzero(labels.ravel() == lab)
             keys = surface.keys[idx[np.isin(flat, cells)]]
             if _door_sized(surface.points[np.isin(surface.keys, keys)], w, floor, cfg):
                 out.append(keys)

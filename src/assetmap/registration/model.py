@@ -93,30 +93,27 @@ class AssetModel:
     def nearest(self, q: np.ndarray, d_max: float) -> tuple[np.ndarray, np.ndarray]:
         """Approximate nearest samples of (N, 3) asset-frame points: (distances, indices).
 
-        Distances beyond ``d_max`` are inf. Within ``GRID_MARGIN_M`` of the asset's bounds a
-        lookup table (a sample of the nearest occupied 1.5 cm cell, built once by a distance
+        Distances beyond ``d_max`` are inf. Within ``GRID_MARGIN_M`` of the asset a lookup
+        table (a sample of the nearest occupied 1.5 cm cell, built once by a distance
         transform) replaces the k-d tree: the sample returned may be up to about a cell
-        farther than the true nearest, which ICP iterations tolerate; points outside the
-        table (only a ``d_max`` beyond its margin can reach the asset from there) go to the
-        k-d tree. Use ``tree`` for exact distances.
+        farther than the true nearest, which ICP iterations tolerate; use ``tree`` for
+        exact distances.
         """
+        if d_max > GRID_MARGIN_M:
+            return self.tree.query(q, distance_upper_bound=d_max)
         if self._grid is None:
             self._grid = _nearest_grid(self.points)
         origin, shape, table = self._grid
-        cell = np.floor((q - origin) / GRID_CELL_M).astype(np.int64)
-        inside = np.all((cell >= 0) & (cell < shape), axis=1)
+        cell = np.floor((q - origin) / GRID_CELL_M)
+        inside = ((cell >= 0) & (cell < shape)).all(axis=1)
         dist = np.full(len(q), np.inf)
         idx = np.full(len(q), len(self.points), dtype=np.int64)
-        c = cell[inside]
-        j = table[(c[:, 0] * shape[1] + c[:, 1]) * shape[2] + c[:, 2]].astype(np.int64)
-        d = np.linalg.norm(q[inside] - self.points[j], axis=1)
+        rows = np.arange(len(q)) if inside.all() else np.flatnonzero(inside)
+        j = table[cell[rows].astype(np.int64) @ np.array([shape[1] * shape[2], shape[2], 1])].astype(np.int64)
+        d = np.linalg.norm(q[rows] - self.points[j], axis=1)
         near = d <= d_max
-        rows = np.flatnonzero(inside)[near]
-        dist[rows] = d[near]
-        idx[rows] = j[near]
-        if d_max > GRID_MARGIN_M and not inside.all():
-            outside = np.flatnonzero(~inside)
-            dist[outside], idx[outside] = self.tree.query(q[outside], distance_upper_bound=d_max)
+        dist[rows[near]] = d[near]
+        idx[rows[near]] = j[near]
         return dist, idx
 
     def yaw_symmetry(self, tol_m: float = 0.01) -> int:
