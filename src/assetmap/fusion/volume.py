@@ -467,7 +467,7 @@ def _projected(keyframes: list[Keyframe], pts: np.ndarray):
     depth z, pixel column u, pixel row v, inside), each (N,); ``inside``: in front of the
     camera and within the image. Keyframes are projected in groups, each at once (a
     bounded keyframes x points block)."""
-    group = max(1, 2_000_000 // max(len(pts), 1))
+    group = max(1, 250_000 // max(len(pts), 1))
     for g in range(0, len(keyframes), group):
         part = keyframes[g:g + group]
         T = np.array([k.T_world_cam for k in part])

@@ -319,20 +319,10 @@ def _shell(object_points: np.ndarray, occupied: np.ndarray, structure: FusedStru
             behind[idx[~wall]] = True
     cand = occupied[behind & keep]
     if len(cand) and len(object_points):
-        dist, _ = cKDTree(_near_cells(object_points, cand, radius_m)).query(cand, distance_upper_bound=radius_m)
+        dist, _ = cKDTree(object_points).query(cand, distance_upper_bound=radius_m)
         keep[np.flatnonzero(behind & keep)[~np.isfinite(dist)]] = False
     return occupied[keep]
 
-
-def _near_cells(points: np.ndarray, targets: np.ndarray, radius_m: float) -> np.ndarray:
-    """The ``points`` in or next to a ``radius_m`` cell holding a target: every point
-    within ``radius_m`` of a target is among them (a smaller tree to query)."""
-    from assetmap.geometry.voxels import pack_keys, voxel_keys
-
-    offsets = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)], np.int64)
-    cells = np.unique(pack_keys((voxel_keys(targets, radius_m)[:, None, :] + offsets).reshape(-1, 3)))
-    near = points[np.isin(pack_keys(voxel_keys(points, radius_m)), cells)]
-    return near if len(near) else points[:1]
 
 
 structure_depth_m = 0.25
