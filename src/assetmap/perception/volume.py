@@ -324,7 +324,6 @@ def _shell(object_points: np.ndarray, occupied: np.ndarray, structure: FusedStru
     return occupied[keep]
 
 
-
 structure_depth_m = 0.25
 """How deep behind a wall's surface its TSDF shell (and the wall itself) reaches."""
 

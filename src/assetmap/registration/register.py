@@ -410,7 +410,7 @@ def _in_view(slot: SlotCloud, pw: np.ndarray, nw: np.ndarray | None, config: Reg
     tan_h, tan_v = np.tan(np.radians(config.camera_hfov_deg) / 2), np.tan(np.radians(config.camera_vfov_deg) / 2)
     # Camera coordinates of every point in every view, by one product: (N, V, 3).
     R_wc, c_w = slot.cams[:, :3, :3], slot.cams[:, :3, 3]
-    pc = (pw @ R_wc.transpose(1, 0, 2).reshape(3, -1)).reshape(len(pw), -1, 3) - np.einsum("vj,vjk->vk", c_w, R_wc)
+    pc = (pw @ R_wc.transpose(1, 0, 2).reshape(3, -1)).reshape(len(pw), len(slot.cams), 3) - np.einsum("vj,vjk->vk", c_w, R_wc)
     z = pc[..., 2]
     ok = (z > 0.05) & (np.abs(pc[..., 0]) < tan_h * z) & (np.abs(pc[..., 1]) < tan_v * z) & (z < config.max_range_m)
     if nw is not None:
@@ -478,7 +478,7 @@ def _facing_batch(slot: SlotCloud, model: AssetModel, yaws: np.ndarray, ts: np.n
     c, s = _rotations(yaws)
     pw = (_rotate(sub_points * scale, c, s) + ts[:, None, :]).reshape(-1, 3)
     nw = _rotate(sub_normals, c, s).reshape(-1, 3) if model.has_normals else None
-    return _in_view(slot, pw, nw, config).reshape(len(yaws), -1)
+    return _in_view(slot, pw, nw, config).reshape(len(yaws), len(sub_points))
 
 
 def _first_facing(slot: SlotCloud, model: AssetModel, yaws: np.ndarray, ts: np.ndarray, scale: float,
