@@ -315,8 +315,6 @@ class WorldVolume:
                 kfs = [kfs[i] for i in sorted(np.argsort(dist, kind="stable")[:max_keyframes])]
             else:
                 kfs = [kfs[i] for i in np.linspace(0, len(kfs) - 1, max_keyframes).round().astype(int)]
-        if not kfs or not len(pts):
-            return FreeSpace(through, in_view)
         margin = self.config.free_margin_m
         for kf, z, u, v, inside in _projected(kfs, pts):
             d = np.zeros(len(pts), np.float32)

@@ -108,7 +108,7 @@ class AssetModel:
         inside = ((cell >= 0) & (cell < shape)).all(axis=1)
         dist = np.full(len(q), np.inf)
         idx = np.full(len(q), len(self.points), dtype=np.int64)
-        rows = np.arange(len(q)) if inside.all() else np.flatnonzero(inside)
+        rows = np.flatnonzero(inside)
         j = table[cell[rows].astype(np.int64) @ np.array([shape[1] * shape[2], shape[2], 1])].astype(np.int64)
         d = np.linalg.norm(q[rows] - self.points[j], axis=1)
         near = d <= d_max

@@ -268,13 +268,8 @@ def _schedule(distances: Sequence[float], iterations: int) -> list[float]:
 
 
 def _to_asset(P: np.ndarray, yaw: float, t: np.ndarray, scale: float) -> np.ndarray:
-    c, s = np.cos(yaw), np.sin(yaw)
-    d = P - t
-    q = np.empty_like(d)
-    q[:, 0] = c * d[:, 0] + s * d[:, 1]
-    q[:, 1] = -s * d[:, 0] + c * d[:, 1]
-    q[:, 2] = d[:, 2]
-    return q / scale
+    """(N, 3) world points in the frame of an asset at (yaw, t) and ``scale``."""
+    return _rotate(P - t, np.cos(yaw), -np.sin(yaw)) / scale
 
 
 def _icp(P: np.ndarray, model: AssetModel, yaw: float, t: np.ndarray, scale: float,
@@ -460,12 +455,7 @@ def _rotate(X: np.ndarray, c: np.ndarray, s: np.ndarray) -> np.ndarray:
 def _to_asset_batch(P: np.ndarray, yaws: np.ndarray, ts: np.ndarray, scale: float) -> np.ndarray:
     """:func:`_to_asset` of (N, 3) world points for every (yaw, t): (S, N, 3)."""
     c, s = _rotations(yaws)
-    d = P[None, :, :] - ts[:, None, :]
-    q = np.empty_like(d)
-    q[..., 0] = c * d[..., 0] + s * d[..., 1]
-    q[..., 1] = -s * d[..., 0] + c * d[..., 1]
-    q[..., 2] = d[..., 2]
-    return q / scale
+    return _rotate(P[None, :, :] - ts[:, None, :], c, -s) / scale
 
 
 def _facing_batch(slot: SlotCloud, model: AssetModel, yaws: np.ndarray, ts: np.ndarray, scale: float,
@@ -486,14 +476,16 @@ def _first_facing(slot: SlotCloud, model: AssetModel, yaws: np.ndarray, ts: np.n
     """(S, M) bool: the first ``n`` facing samples of ``model.sub`` (in index order) for
     each (yaw, t); tested a block of samples at a time until each start has its ``n``."""
     out = np.zeros((len(yaws), len(model.sub_points)), bool)
+    count = np.zeros(len(yaws), np.int64)  # facing samples taken so far, per start
     need = np.arange(len(yaws))
     lo, block = 0, 4 * n
     while len(need) and lo < len(model.sub_points):
         hi = min(lo + block, len(model.sub_points))
         found = _facing_batch(slot, model, yaws[need], ts[need], scale, config, slice(lo, hi))
-        found &= np.cumsum(found, axis=1) + out[need].sum(axis=1, keepdims=True) <= n
+        found &= np.cumsum(found, axis=1) + count[need, None] <= n
         out[need, lo:hi] = found
-        need = need[out[need].sum(axis=1) < n]
+        count[need] += found.sum(axis=1)
+        need = need[count[need] < n]
         lo = hi
     return out
 
