@@ -152,6 +152,29 @@ def test_mirror_completes_an_unseen_part_and_refuses_what_the_views_contradict()
     assert ObservedMesher().generate(seen).info["mirrored"] == []
 
 
+def test_a_mirror_fills_in_and_never_stretches_the_object():
+    """A box (60 cm deep) seen as its top, its front and an inner face half-way back (a
+    recess): reflecting about x = 0.15 lays the front and the inner face on each other, the
+    best overlap, but pushes half the top 30 cm beyond the front. That plane is refused; the
+    plane through the middle, which only puts the front's mirror image at the back, is taken."""
+    from assetmap.growth.observed import _Carver, _mirror
+
+    g = np.arange(-0.3, 0.3001, 0.02)
+    y = np.arange(-0.2, 0.2001, 0.02)
+    z = np.arange(0.0, 0.6001, 0.02)
+    top = np.array([(a, b, 0.6) for a in g for b in y])
+    front = np.array([(0.3, b, c) for b in y for c in z])
+    inner = np.array([(0.0, b, c) for b in y for c in z])
+    pts = np.vstack([top, front, inner])
+    cfg = ObservedMesherConfig()
+    carver = _Carver([], np.eye(4), cfg)  # no views: nothing seen through
+    axis, offset, added, _, _ = _mirror(pts, carver, cfg, exclude=[])
+    assert axis == 0 and abs(offset) < 0.02, offset
+    assert np.all(2 * offset - pts[added, 0] >= -0.3 - 0.02)  # the new points lie within the box
+    axis, offset, _, _, _ = _mirror(pts, carver, ObservedMesherConfig(mirror_max_stretch=10.0), exclude=[])
+    assert axis == 0 and abs(offset - 0.15) < 0.02, offset
+
+
 def test_wall_points_are_not_the_object_and_a_wall_behind_closes_its_back():
     cabinet = generate("cabinet", {"width": 0.8, "depth": 0.45, "height": 1.1, "n_doors": 1}).mesh
     world, _ = _place(cabinet, 0.0, (0.0, 0.0))

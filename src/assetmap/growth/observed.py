@@ -6,8 +6,8 @@ From a slot's fused surface points, their normals and the views that saw them:
    (:mod:`assetmap.growth.canonical`); everything below is done in it.
 2. **mirror**: for each horizontal axis, the plane about which the reflected points best
    overlap the observed ones; the reflection completes the unseen half where it is
-   supported (enough overlap) and not contradicted (no reflected point in space a
-   view saw through).
+   supported (enough overlap), fills in without lengthening the object, and is not
+   contradicted (no reflected point in space a view saw through).
 3. **carve**: a voxel grid over the points' box, extruded down to the floor, keeps every
    voxel no view saw through (space carving against the keyframe depth) and every
    voxel next to an observed point; unseen sides (the back against a wall, the
@@ -77,8 +77,17 @@ class ObservedMesherConfig:
     """Most share of the new reflected points lying in space a view saw through."""
     mirror_min_added: float = 0.05
     """Reflect only if it adds at least this share of new points (else nothing is unseen)."""
+    mirror_max_stretch: float = 0.1
+    """... and if the new points lengthen the object along the plane's normal by at most this
+    share of its observed length."""
     poisson_depth: int = 6
-    """Octree depth of the Poisson reconstruction (6: 64 cells across the object's box)."""
+    """Deepest octree level of the Poisson reconstruction (6: 64 cells across the object's box)."""
+    poisson_cell_m: float = 0.03
+    """Finest octree cell wanted, metres: a small object gets a shallower octree than
+    poisson_depth (the fused points are 3 cm apart; finer cells only cost time)."""
+    poisson_point_weight: float = 16.0
+    """Screening weight of the points in the Poisson reconstruction: higher keeps the surface
+    closer to the observed points (2 is Open3D's default, which smooths them away)."""
     normal_radius_m: float = 0.06
     """Observed normals are re-estimated from the points within this radius (oriented like the
     fused ones: smoother than the TSDF's gradient on thin parts); 0 keeps the fused normals."""
@@ -100,6 +109,8 @@ class ObservedMesherConfig:
             raise ValueError("ObservedMesherConfig: voxel_m > 0, carve_margin_m >= 0 and max_faces >= 100 needed")
         if not 4 <= self.poisson_depth <= 11:
             raise ValueError(f"ObservedMesherConfig.poisson_depth must be in 4..11, got {self.poisson_depth}")
+        if not (self.poisson_cell_m > 0 and self.poisson_point_weight >= 0):
+            raise ValueError("ObservedMesherConfig: poisson_cell_m > 0 and poisson_point_weight >= 0 needed")
 
 
 class ObservedMesher:
@@ -187,7 +198,7 @@ class ObservedMesher:
             "seconds": round(time.perf_counter() - t0, 3),
         }
         log.debug("slot %d: observed mesh %s", obs.slot_id, info)
-        return GeneratedMesh(mesh, self.name, info, parts)
+        return GeneratedMesh(mesh, self.name, info, parts, metric=True)
 
     # --- steps ----------------------------------------------------------------------
 
@@ -247,8 +258,14 @@ class ObservedMesher:
         N = np.vstack([obs_nrm, face_nrm[far]])
         pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(P))
         pcd.normals = o3d.utility.Vector3dVector(N)
+        scale = 1.1
+        span = float(np.max(np.ptp(P, axis=0)))
+        depth = int(np.clip(np.ceil(np.log2(scale * span / cfg.poisson_cell_m)), 4, cfg.poisson_depth))
+        # full_depth 3: the octree is complete to 8 cells a side only, adaptive below (the
+        # same surface as Open3D's default of 5, a third faster).
         mesh, _ = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(
-            pcd, depth=cfg.poisson_depth, scale=1.1, linear_fit=False, n_threads=1)
+            pcd, depth=depth, scale=scale, linear_fit=False, n_threads=1, full_depth=3,
+            point_weight=cfg.poisson_point_weight)
         # The surface's small closed bubbles (where the octree was sparse) go first.
         raw = _largest_parts(trimesh.Trimesh(np.asarray(mesh.vertices), np.asarray(mesh.triangles), process=True))
         mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(raw.vertices), o3d.utility.Vector3iVector(raw.faces))
@@ -272,8 +289,30 @@ class ObservedMesher:
             raise GenerationError("the surface reconstruction left no mesh")
         if not out.is_watertight:
             out = _close(out)
-        trimesh.repair.fix_normals(out)
+        if len(out.faces) > cfg.max_faces:  # the hole filling added faces
+            out = _within_budget(out, cfg.max_faces)
+        if not out.is_winding_consistent:  # the face walk costs 0.1 s; Poisson's winding is consistent
+            trimesh.repair.fix_winding(out)
+        trimesh.repair.fix_inversion(out)
         return out
+
+
+def _within_budget(mesh: trimesh.Trimesh, max_faces: int) -> trimesh.Trimesh:
+    """``mesh`` decimated to ``max_faces`` again, with a lower target where the decimation
+    stops short of it (it refuses collapses that would fold the surface); a closed mesh
+    stays closed. The input, with a warning, when no try gets there."""
+    import open3d as o3d
+
+    target = max_faces
+    for _ in range(3):
+        m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(mesh.vertices), o3d.utility.Vector3iVector(mesh.faces))
+        m = m.simplify_quadric_decimation(target)
+        out = trimesh.Trimesh(np.asarray(m.vertices), np.asarray(m.triangles), process=True)
+        if len(out.faces) <= max_faces and (out.is_watertight or not mesh.is_watertight):
+            return out
+        target = int(target * 0.8)
+    log.warning("observed mesh: %d faces, over the budget of %d", len(mesh.faces), max_faces)
+    return mesh
 
 
 def _close(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
@@ -443,14 +482,23 @@ def _mirror(pts: np.ndarray, carve: _Carver, cfg: ObservedMesherConfig,
     # The planes best supported first (local maxima of the overlap, a few per axis).
     planes.sort(key=lambda p: (-p[0], p[1], p[2]))
     tried: dict[int, list[float]] = {0: [], 1: []}
+    complete: set[int] = set()
     for overlap, axis, offset in planes:
-        if len(tried[axis]) >= 4 or any(abs(offset - o) < cfg.voxel_m for o in tried[axis]):
+        if axis in complete or len(tried[axis]) >= 4 or any(abs(offset - o) < cfg.voxel_m for o in tried[axis]):
             continue
         tried[axis].append(offset)
         ref = pts.copy()
         ref[:, axis] = 2 * offset - ref[:, axis]
         added = np.flatnonzero(~np.isfinite(tree.query(ref, distance_upper_bound=tol)[0]))
         if len(added) < cfg.mirror_min_added * len(pts):
+            # The best supported plane across this axis finds nothing unseen: the points
+            # already span the object along it (a plane off centre would only stretch it).
+            complete.add(axis)
+            continue
+        lo, hi = np.percentile(pts[:, axis], [2, 98])
+        stretch = max(lo - np.percentile(ref[added, axis], 2), np.percentile(ref[added, axis], 98) - hi, 0.0)
+        if stretch > cfg.mirror_max_stretch * (hi - lo):
+            log.debug("mirror about %s = %.3f rejected: it stretches the object by %.2f m", "xy"[axis], offset, stretch)
             continue
         conflict = float(np.mean(carve.free_views(ref[added], robust=True) >= 1))
         if conflict > cfg.mirror_max_conflict:
