@@ -58,6 +58,8 @@ def test_small_office_grows_the_storage_unit_and_finds_it_again(ctd_library, syn
     on_storage = max(placed, key=lambda o: iou3d(OrientedBox.from_dict(o["box"]), box))
     assert iou3d(OrientedBox.from_dict(on_storage["box"]), box) >= 0.5
     (grown,) = [a for a in assets if a["asset_id"] == on_storage["asset_id"]]
+    # Made at the size of the very points it is refitted to: the refit keeps that scale.
+    assert all(np.allclose(o["scale"], 1.0) for o in placed), [o["scale"] for o in placed]
 
     lib = AssetLibrary.load(grown_dir)
     entry = lib.entry(grown["asset_id"])

@@ -287,3 +287,36 @@ def test_the_batched_coarse_icp_follows_every_start_as_the_single_start_icp_woul
         assert np.ptp(by) > 0.1  # the starts did not all collapse to one pose: each was followed
     scores = reg_mod._quick_scores(slot, model, by, bt, 1.0, config, slot.points)
     assert scores.max() > 0.5 and scores.min() < scores.max()
+
+
+def test_a_known_pose_joins_the_fine_starts_as_it_is_and_the_fit_keeps_it():
+    """A cube looks the same every quarter turn: only the known pose (the mesh was made
+    from these points, there) says which turn it is. It joins the fine stage's starts
+    untouched by the coarse pass, scored like the others, and the fine stage started from
+    it alone ends on it."""
+    from assetmap.registration.register import (
+        CoarseFit,
+        _as_model,
+        register_coarse,
+        register_finish,
+    )
+
+    rng = np.random.default_rng(4)
+    mesh = trimesh.creation.box(extents=[0.5, 0.5, 0.5])
+    mesh.apply_translation([0.0, 0.0, 0.25])
+    yaw = np.radians(37.0)
+    T = yaw_transform(yaw + np.pi / 2, np.array([1.2, 0.4, 0.0]))  # a quarter turn on: the same cube
+    points, _, views = observe(mesh, yaw_transform(yaw, np.array([1.2, 0.4, 0.0])), rng, n_views=2, noise_m=0.0)
+    config = RegistrationConfig()
+    cloud = prepare_slot(points, config, views, rng)
+    model = _as_model(mesh, config, rng, "cube")
+    plain = register_coarse(cloud, model, config)
+    hinted = register_coarse(cloud, model, config, hint=(yaw_of(T), T[:3, 3]))
+    assert len(hinted.states) == len(plain.states) + 1
+    scale, hint_yaw, hint_t = hinted.states[0]
+    assert scale == 1.0 and hint_yaw == pytest.approx(yaw_of(T)) and np.allclose(hint_t, T[:3, 3])
+    assert hinted.score >= plain.score - 1e-9
+    reg = register_finish(cloud, model, CoarseFit(hinted.score, hinted.states[:1]), config, "cube")
+    assert is_accepted(reg) and reg.fitness > 0.95
+    assert abs(np.degrees((yaw_of(reg.T_world_asset) - yaw_of(T) + np.pi) % (2 * np.pi) - np.pi)) < 2.0
+    assert np.linalg.norm(reg.T_world_asset[:2, 3] - T[:2, 3]) < 0.02

@@ -130,12 +130,16 @@ class GeneratedMesh:
         info: what the generator wants recorded with the asset (JSON-able).
         parts_world: convex parts of a collider for it, world frame (empty: settling
             decomposes the mesh itself).
+        metric: the mesh is at the observations' own scale (made from the fused points):
+            its refit onto the slot it was made from keeps that scale. False (a model's
+            guess of the size): the refit fits the scale as for any asset.
     """
 
     mesh_world: trimesh.Trimesh
     generator: str
     info: dict[str, Any] = field(default_factory=dict)
     parts_world: list[trimesh.Trimesh] = field(default_factory=list)
+    metric: bool = False
 
 
 class GenerationError(ValueError):

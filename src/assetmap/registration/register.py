@@ -175,9 +175,17 @@ class CoarseFit:
     states: tuple[tuple[float, float, np.ndarray], ...]
 
 
-def register_coarse(slot: SlotCloud, model: AssetModel, config: RegistrationConfig) -> CoarseFit:
-    """The coarse stage of :func:`register` (all starts, successive halving), at every scale."""
+def register_coarse(slot: SlotCloud, model: AssetModel, config: RegistrationConfig,
+                    hint: tuple[float, np.ndarray] | None = None) -> CoarseFit:
+    """The coarse stage of :func:`register` (all starts, successive halving), at every scale.
+    ``hint``: (yaw, translation) of a pose known beforehand (a mesh made from these very
+    points stands where it was made): it joins the fine stage's starts at unit scale as it
+    is, and is judged like them."""
     best, states = 0.0, []
+    if hint is not None:
+        yaw, t = float(hint[0]), np.asarray(hint[1], np.float64).reshape(3)
+        best = float(_quick_scores(slot, model, np.array([yaw]), t[None], 1.0, config)[0])
+        states.append((1.0, yaw, t))
     for scale in [1.0] + [float(x) for x in config.scales if x != 1.0]:
         for score, yaw, t in _coarse(slot, model, scale, config):
             best = max(best, score)

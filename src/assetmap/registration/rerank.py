@@ -50,8 +50,8 @@ class ExplainConfig:
 
 def rank_candidates(slot: Slot, matches: list[AssetMatch], library, config: RegistrationConfig | None = None,
                     rng: np.random.Generator | None = None, cache: ModelCache | None = None,
-                    points_world: np.ndarray | None = None,
-                    evidence: Evidence | None = None) -> list[Registration]:
+                    points_world: np.ndarray | None = None, evidence: Evidence | None = None,
+                    hints: dict[str, np.ndarray] | None = None) -> list[Registration]:
     """Register each retrieved candidate to the slot and sort them by how well they explain it.
 
     Args:
@@ -64,6 +64,8 @@ def rank_candidates(slot: Slot, matches: list[AssetMatch], library, config: Regi
         points_world: register these points instead of ``slot.points_world`` (a remainder).
         evidence: what the world volume says against a placement (:class:`Evidence`): its
             ``penalty`` weighs each score, its ``free`` space shrinks the scaled ones.
+        hints: asset id -> (4, 4) T_world_asset known beforehand (an asset made from this
+            slot's points, where it was made): one more start of that asset's registration.
 
     Returns:
         Accepted registrations (fitness >= ``min_fitness``, not seen through), best
@@ -77,7 +79,9 @@ def rank_candidates(slot: Slot, matches: list[AssetMatch], library, config: Regi
     pts = slot.points_world if points_world is None else points_world
     cloud = prepare_slot(pts, config, slot.views, rng, name=f"slot {slot.slot_id}")
     # Every candidate's coarse stage, then the fine stage for the best few only.
-    coarse = [(register_coarse(cloud, cache.get(m.asset_id), config), m) for m in matches]
+    hints = hints or {}
+    coarse = [(register_coarse(cloud, cache.get(m.asset_id), config, _yaw_and_t(hints.get(m.asset_id))), m)
+              for m in matches]
     if config.prefilter_keep > 0:
         coarse = sorted(coarse, key=lambda c: (-c[0].score, c[1].rank))[: config.prefilter_keep]
     best_similarity = max((m.score for m in matches), default=1.0)
@@ -116,6 +120,14 @@ def rank_candidates(slot: Slot, matches: list[AssetMatch], library, config: Regi
         else:
             ranked.append(reg)
     return ranked
+
+
+def _yaw_and_t(T: np.ndarray | None) -> tuple[float, np.ndarray] | None:
+    """(yaw, translation) of a z-up T_world_asset, or None."""
+    if T is None:
+        return None
+    T = np.asarray(T, np.float64)
+    return float(np.arctan2(T[1, 0], T[0, 0])), T[:3, 3].copy()
 
 
 def explained_mask(points_world: np.ndarray, reg: Registration, cache: ModelCache,
@@ -159,7 +171,8 @@ class Evidence(Protocol):
 
 def explain(slot: Slot, cache: ModelCache, candidates_for: CandidateSource,
             config: RegistrationConfig | None = None, explain_config: ExplainConfig | None = None,
-            rng: np.random.Generator | None = None, evidence: Evidence | None = None) -> list[Registration]:
+            rng: np.random.Generator | None = None, evidence: Evidence | None = None,
+            hints: dict[str, np.ndarray] | None = None) -> list[Registration]:
     """Explain a slot with one or several assets.
 
     Ask ``candidates_for`` (retrieval) for candidates of the points still to explain,
@@ -167,7 +180,8 @@ def explain(slot: Slot, cache: ModelCache, candidates_for: CandidateSource,
     unexplained remainder is large (fraction and size of its largest connected cluster),
     ask again for that cluster and fit again. Returns the accepted registrations in the
     order they were fitted (may be empty). Reconciliation chooses between one large
-    asset and several small ones. ``evidence`` weighs the ranking (:func:`rank_candidates`).
+    asset and several small ones. ``evidence`` weighs the ranking and ``hints`` add known
+    poses (:func:`rank_candidates`).
     """
     config = config or RegistrationConfig()
     ec = explain_config or ExplainConfig()
@@ -183,7 +197,7 @@ def explain(slot: Slot, cache: ModelCache, candidates_for: CandidateSource,
         if not matches:
             break
         ranked = rank_candidates(slot, matches, cache.library, config, rng, cache, points_world=sub_pts,
-                                 evidence=evidence)
+                                 evidence=evidence, hints=hints)
         if not ranked:
             break
         best = ranked[0]

@@ -80,10 +80,13 @@ class FittingStage:
         return s.n_points > (1.0 + growth) * fit.n_points or fit.n_points > (1.0 + growth) * s.n_points
 
     def fit(self, slots: dict[int, SlotState], floor_z: float | None, force: bool = False,
-            exclusive: frozenset[str] = frozenset()) -> FitUpdate:
+            exclusive: frozenset[str] = frozenset(), unscaled: frozenset[int] = frozenset(),
+            hints: dict[int, dict[str, np.ndarray]] | None = None) -> FitUpdate:
         """Fit the slots that are due (``force``: the end of the run's rule); slots merged
         away lose their candidates. ``exclusive``: categories only slots labelled so may
-        take (the segmenter finds them itself)."""
+        take (the segmenter finds them itself). ``unscaled``: slots whose registrations
+        keep unit scale. ``hints``: slot -> asset id -> T_world_asset known beforehand
+        (one more registration start, :func:`~assetmap.registration.rerank.rank_candidates`)."""
         import open3d as o3d
 
         self.registration.floor_z = floor_z
@@ -107,10 +110,11 @@ class FittingStage:
             o3d.utility.random.seed(sid)
             source, scores = self.retrieval.candidates_for(slot, category, floor_z, exclusive | unplaceable)
             slab = category in exclusive  # a door found in a wall: its own proportions, facing the room
-            reg_config = dataclasses.replace(self.registration, fit_scale=False) if slab else self.registration
+            hold = slab or sid in unscaled
+            reg_config = dataclasses.replace(self.registration, fit_scale=False) if hold else self.registration
             try:
                 regs = explain(slot, self.models, source, reg_config, self.config.explain,
-                               np.random.default_rng(sid), self.evidence)
+                               np.random.default_rng(sid), self.evidence, (hints or {}).get(sid))
             except ValueError as e:
                 log.debug("slot %d not fitted: %s", sid, e)
                 regs = []

@@ -292,7 +292,8 @@ class GrowthStage:
             self._index(written.asset_id)
             timings["index"] += time.perf_counter() - t
             t = time.perf_counter()
-            match = self._refit(group, slots, request, result, asset_id=written.asset_id)
+            match = self._refit(group, slots, request, result, asset_id=written.asset_id,
+                                known_pose=written.T_world_asset if generated.metric else None)
             timings["refit"] += time.perf_counter() - t
             if match is None:  # the usual fit did not take it: no asset that maps nothing
                 t = time.perf_counter()
@@ -442,12 +443,18 @@ class GrowthStage:
         return False
 
     def _refit(self, group: list[int], slots: dict, request: GrowthRequest, result: GrowthResult,
-               asset_id: str | None = None):
+               asset_id: str | None = None, known_pose: np.ndarray | None = None):
         """Fit ``group``'s slots again (the usual fitting: retrieval, registration); returns
-        the main slot's candidate of ``asset_id`` (or its best candidate), or None."""
+        the main slot's candidate of ``asset_id`` (or its best candidate), or None.
+        ``known_pose``: where the asset was made (T_world_asset) from these very
+        observations, at their size: the registrations keep unit scale (a fitted scale
+        could only drift from it), and the pose is one more start of the asset's fit."""
         for sid in group:
             self.fitting.fits.pop(sid, None)
-        self.fitting.fit(slots, request.floor_z, force=True, exclusive=request.exclusive)
+        held = known_pose is not None and asset_id is not None
+        self.fitting.fit(slots, request.floor_z, force=True, exclusive=request.exclusive,
+                         unscaled=frozenset(group) if held else frozenset(),
+                         hints={sid: {asset_id: known_pose} for sid in group} if held else None)
         result.refitted.extend(s for s in group if s not in result.refitted)
         fit = self.fitting.fits.get(group[0])
         cands = list(fit.candidates) if fit is not None else []
