@@ -490,6 +490,28 @@ def test_a_grown_asset_can_be_taken_out_again(tmp_path):
         build_library(tmp_path / "p", categories=["door"]).remove_asset_folder("door_00", FOLDER)
 
 
+def test_an_id_freed_in_a_run_names_the_next_asset_in_every_cache(tmp_path):
+    """A grown asset taken out again frees its id, and the next one grown gets it: the
+    run's registration models and hulls must then be the new mesh's, not the old one's
+    (the lounge's later slots were fitted with a removed asset's mesh)."""
+    from assetmap.reconcile.hulls import HullCache
+    from assetmap.registration import ModelCache, RegistrationConfig
+    from assetmap.stages.growth import GrowthStage
+
+    lib = AssetLibrary.create(tmp_path / "lib")
+    models, hulls = ModelCache(lib, RegistrationConfig()), HullCache(lib)
+    stage = GrowthStage.__new__(GrowthStage)
+    stage.library, stage.fitting = lib, SimpleNamespace(models=models, hulls=hulls)
+    first = write_asset(lib, *_box_generated(size=(0.5, 0.4, 0.6)), "unknown", "observed object", {})
+    assert np.ptp(models.get(first.asset_id).points[:, 2]) == pytest.approx(0.6, abs=0.02)
+    assert hulls.box_offset(first.asset_id)[2] == pytest.approx(0.3, abs=1e-6)
+    stage._remove(first.asset_id)
+    second = write_asset(lib, *_box_generated(size=(1.2, 0.8, 0.3)), "unknown", "observed object", {})
+    assert second.asset_id == first.asset_id
+    assert np.ptp(models.get(second.asset_id).points[:, 2]) == pytest.approx(0.3, abs=0.02)
+    assert hulls.box_offset(second.asset_id)[2] == pytest.approx(0.15, abs=1e-6)
+
+
 def test_info_lists_the_generators(capsys):
     from assetmap.cli import main
 

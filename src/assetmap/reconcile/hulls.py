@@ -43,6 +43,10 @@ class HullCache:
         scaled = ConvexHull(h.vertices * scale)
         return scaled.equations, float(scaled.volume)
 
+    def forget(self, asset_id: str) -> None:
+        """Drop the asset's hull (its id now names no mesh, or another one)."""
+        self._hulls.pop(asset_id, None)
+
     def box_offset(self, asset_id: str) -> np.ndarray:
         """Centre of the asset's axis-aligned bounding box in its own frame."""
         return self._get(asset_id).box_centre

@@ -207,3 +207,8 @@ class ModelCache:
         else:
             self._models.move_to_end(asset_id)
         return model
+
+    def forget(self, asset_id: str) -> None:
+        """Drop the asset's model (its id was taken out of the library, or will name another
+        mesh: an asset grown later in the run may get a removed one's id)."""
+        self._models.pop(asset_id, None)

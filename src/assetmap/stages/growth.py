@@ -297,7 +297,7 @@ class GrowthStage:
             timings["refit"] += time.perf_counter() - t
             if match is None:  # the usual fit did not take it: no asset that maps nothing
                 t = time.perf_counter()
-                self.library.remove_asset_folder(written.asset_id, FOLDER)
+                self._remove(written.asset_id)
                 self._index(None)
                 timings["index"] += time.perf_counter() - t
                 result.failed[main] = f"the refit did not choose its asset {written.asset_id} (removed again)"
@@ -320,7 +320,6 @@ class GrowthStage:
     def prune(self, result: GrowthResult, used: set[str], dropped: dict) -> None:
         """Take the grown assets no kept candidate uses out of the library, the index and
         the slots' candidates (their reason goes into ``result.failed``)."""
-        from assetmap.growth.writer import FOLDER
 
         gone = [a for a in result.assets if a.asset_id not in used]
         if not gone:
@@ -333,7 +332,7 @@ class GrowthStage:
             log.warning("slot %d: %s", a.slot_id, result.failed[a.slot_id])
             for fit in self.fitting.fits.values():
                 fit.candidates = [c for c in fit.candidates if c.asset.asset_id != a.asset_id]
-            self.library.remove_asset_folder(a.asset_id, FOLDER)
+            self._remove(a.asset_id)
         result.assets = [a for a in result.assets if a.asset_id in used]
         result.matched_grown = {k: v for k, v in result.matched_grown.items() if v in used}
         self._index(None)
@@ -405,6 +404,15 @@ class GrowthStage:
         return sorted(out, key=lambda g: (-sum(slots[s].n_points for s in g), g[0]))
 
     # --- index, collider and refit -------------------------------------------------------
+
+    def _remove(self, asset_id: str) -> None:
+        """Take a grown asset out of the library and out of the run's per-asset caches: the
+        next asset grown may get its id, and must not be registered with its model."""
+        from assetmap.growth.writer import FOLDER
+
+        self.library.remove_asset_folder(asset_id, FOLDER)
+        self.fitting.models.forget(asset_id)
+        self.fitting.hulls.forget(asset_id)
 
     def _cache_collider(self, written) -> None:
         """Cache the generator's collider parts as the settling's collider of the new asset
