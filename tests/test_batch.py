@@ -77,6 +77,30 @@ def test_task_options_carry_resources_retries_and_threads(monkeypatch):
         RayConfig(cpus_per_task=0).validate()
 
 
+def test_a_dead_cluster_address_is_a_clear_error_at_once():
+    """Ray retries an address nothing listens at for minutes; the session refuses it at
+    once (ValueError in ``wait``, from this ConnectionError) and never calls ``ray.init``."""
+    import socket
+    import time
+    from types import SimpleNamespace
+
+    from assetmap.batch import cluster
+
+    calls = []
+    fake = SimpleNamespace(init=lambda **kw: calls.append(kw))
+    t = time.perf_counter()
+    with pytest.raises(ConnectionError, match="nothing accepts connections"):
+        cluster._connect(fake, RayConfig(address="127.0.0.1:1"), "127.0.0.1:1")
+    assert calls == [] and time.perf_counter() - t < 5.0
+    with socket.socket() as server:  # something listening: the address goes on to Ray
+        server.bind(("127.0.0.1", 0))
+        server.listen(1)
+        address = f"ray://127.0.0.1:{server.getsockname()[1]}"
+        cluster._connect(fake, RayConfig(address=address), address)
+    assert [c["address"] for c in calls] == [address]
+    cluster._check_reachable("auto")  # not HOST:PORT: left to Ray
+
+
 SESSION_CHECK = """
 import os, psutil
 from assetmap.batch.cluster import THREAD_VARIABLES, RayConfig, RaySession

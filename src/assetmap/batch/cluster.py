@@ -13,6 +13,7 @@ import inspect
 import logging
 import os
 import signal
+import socket
 import sys
 import threading
 from collections.abc import Iterator
@@ -236,6 +237,7 @@ def _connect(ray, config: RayConfig, address: str | None):
     common: dict[str, Any] = {"logging_level": logging.WARNING, "log_to_driver": False}
     with _quiet_thread_warning():
         if address is not None:
+            _check_reachable(address)
             ray.init(address=address, include_dashboard=False, **common)
             log.info("joined Ray at %s", address)
             return None
@@ -252,6 +254,21 @@ def _connect(ray, config: RayConfig, address: str | None):
                 raise
     log.info("started a local Ray (%d CPUs)", cpus)
     return node
+
+
+def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
+    """ConnectionError unless something accepts connections at a ``HOST:PORT`` address
+    (``ray://HOST:PORT`` too): Ray retries a dead cluster address for minutes. ``auto``
+    and other forms are left to Ray."""
+    target = address.split("://", 1)[-1].rstrip("/")
+    host, sep, port = target.rpartition(":")
+    if not sep or not port.isdigit():
+        return
+    try:
+        with socket.create_connection((host.strip("[]") or "127.0.0.1", int(port)), timeout=timeout_s):
+            pass
+    except OSError as e:
+        raise ConnectionError(f"nothing accepts connections there ({e})") from None
 
 
 def _start_local_node(cpus: int, object_store_bytes: int):
