@@ -461,18 +461,21 @@ def _mirror(pts: np.ndarray, carve: _Carver, cfg: ObservedMesherConfig,
     Planes across each horizontal axis (in the middle 60 % of the points' extent) are
     ranked by how much of their reflection lands on observed points; the best few of each
     axis are tried in that order, and the first taken whose overlap is high enough, that
-    adds enough new points, and whose new points do not lie in space a view saw through.
+    adds enough new points without lengthening the object, and whose new points do not lie
+    in space a view saw through.
     """
     tree = cKDTree(pts)
     tol = 1.5 * cfg.voxel_m
     sample = pts[:: max(1, len(pts) // 600)]
     planes = []
+    spans: dict[int, tuple[float, float]] = {}  # the points' 2nd-98th percentile along each axis
     for axis in (0, 1):
         if "xy"[axis] in exclude:
             continue
         lo, hi = np.percentile(pts[:, axis], [2, 98])
         if hi - lo < 4 * cfg.voxel_m:
             continue
+        spans[axis] = (lo, hi)
         for offset in np.arange(lo + 0.2 * (hi - lo), hi - 0.2 * (hi - lo) + 1e-9, cfg.voxel_m / 2):
             ref = sample.copy()
             ref[:, axis] = 2 * offset - ref[:, axis]
@@ -495,7 +498,7 @@ def _mirror(pts: np.ndarray, carve: _Carver, cfg: ObservedMesherConfig,
             # already span the object along it (a plane off centre would only stretch it).
             complete.add(axis)
             continue
-        lo, hi = np.percentile(pts[:, axis], [2, 98])
+        lo, hi = spans[axis]
         stretch = max(lo - np.percentile(ref[added, axis], 2), np.percentile(ref[added, axis], 98) - hi, 0.0)
         if stretch > cfg.mirror_max_stretch * (hi - lo):
             log.debug("mirror about %s = %.3f rejected: it stretches the object by %.2f m", "xy"[axis], offset, stretch)

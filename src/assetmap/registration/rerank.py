@@ -12,6 +12,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from assetmap.geometry.se3 import yaw_of
 from assetmap.registration.config import RegistrationConfig
 from assetmap.registration.model import ModelCache
 from assetmap.registration.register import (
@@ -127,7 +128,7 @@ def _yaw_and_t(T: np.ndarray | None) -> tuple[float, np.ndarray] | None:
     if T is None:
         return None
     T = np.asarray(T, np.float64)
-    return float(np.arctan2(T[1, 0], T[0, 0])), T[:3, 3].copy()
+    return yaw_of(T), T[:3, 3].copy()
 
 
 def explained_mask(points_world: np.ndarray, reg: Registration, cache: ModelCache,

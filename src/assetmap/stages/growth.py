@@ -320,7 +320,6 @@ class GrowthStage:
     def prune(self, result: GrowthResult, used: set[str], dropped: dict) -> None:
         """Take the grown assets no kept candidate uses out of the library, the index and
         the slots' candidates (their reason goes into ``result.failed``)."""
-
         gone = [a for a in result.assets if a.asset_id not in used]
         if not gone:
             return
