@@ -8,6 +8,7 @@ import json
 import numpy as np
 import pytest
 
+from assetmap import parallel
 from assetmap.config import MapperConfig
 from assetmap.io.folder import FolderSource
 from assetmap.mapper import Mapper
@@ -74,6 +75,21 @@ def test_a_killed_run_resumes_to_the_same_map(library, short_sequence, tmp_path)
         assert oa["asset_id"] == ob["asset_id"]
         np.testing.assert_allclose(oa["T_world_object"], ob["T_world_object"], atol=1e-6)
     assert not (killed_dir / "checkpoint.npz").exists()
+
+
+@pytest.mark.skipif(not parallel.can_fork(), reason="fits are shared among forked processes on Linux only")
+def test_fits_shared_among_processes_give_the_same_map(library, short_sequence):
+    frames = list(FolderSource(short_sequence))
+    maps = []
+    for workers in (1, 2):
+        cfg = quick_config()
+        cfg.fit_workers = workers
+        mapper = Mapper(cfg, library)
+        for f in frames:
+            mapper.add(f)
+        maps.append(mapper.finish())
+    a, b = ([(o.asset_id, o.T_world_object.tolist(), np.asarray(o.scale).tolist()) for o in m.objects] for m in maps)
+    assert len(a) >= 3 and a == b  # exactly: each slot's fit is seeded by the slot
 
 
 @pytest.mark.slow

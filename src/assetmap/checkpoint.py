@@ -43,7 +43,8 @@ class RunFingerprint:
     Attributes:
         source: the source's folder, frame count, and stride, frame limit, poses and
             depth scale where the source says.
-        config: digest of the resolved ``MapperConfig``.
+        config: digest of the resolved ``MapperConfig`` (less ``fit_workers``: any count
+            makes the same map).
         library: digest of the asset library's catalog (its meshes' hashes included).
     """
 
@@ -60,7 +61,8 @@ class RunFingerprint:
                 src[attr] = str(value) if isinstance(value, Path) else value
         catalog = library.catalog_hash() if hasattr(library, "catalog_hash") else \
             _digest(sorted(a.asset_id for a in library))
-        return cls(src, _digest(config.to_dict()), catalog)
+        settings = {k: v for k, v in config.to_dict().items() if k != "fit_workers"}
+        return cls(src, _digest(settings), catalog)
 
     def to_dict(self) -> dict[str, Any]:
         return {"source": self.source, "config": self.config, "library": self.library}

@@ -144,6 +144,10 @@ class MapperConfig:
     """At the end, a fitted slot is refitted when its points changed by more than this fraction."""
     fit_every_n_frames: int = 15
     """How often slots are (re)fitted while running."""
+    fit_workers: int = 0
+    """Processes the slots due at one fit are shared among (forked, Linux only; the maps
+    are the same for any count): 0 = the CPUs this process may use, at most 4; 1 = this
+    process only."""
     checkpoint_every: int = 50
     """Frames between checkpoints of a CLI run (0: none)."""
     checkpoint_every_s: float = 30.0

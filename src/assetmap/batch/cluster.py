@@ -21,10 +21,13 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
+from assetmap.parallel import WORKERS_ENV
+
 log = logging.getLogger(__name__)
 
-#: Environment variables that size the thread pools of OpenMP (Open3D, FAISS) and BLAS.
-THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+#: Environment variables that size the thread pools of OpenMP (Open3D, FAISS) and BLAS,
+#: and the processes a task's slot fits are shared among.
+THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", WORKERS_ENV)
 
 INSTALL_HINT = "Ray is not installed: pip install 'assetmap[scale]'"
 

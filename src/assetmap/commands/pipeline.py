@@ -63,10 +63,18 @@ class Run:
     latency from a frame's arrival to the map (not reproducible: it depends on the machine)."""
     rate: float | None = None
     """With --live: frames per second to offer (default: the frames' own stamps)."""
+    workers: int | None = None
+    """Processes the slot fits are shared among (forked; Linux only): default the CPUs this
+    run may use, at most 4; 1: this process only. The map is the same for any count."""
 
     def run(self) -> int:
         cfg = resolve_config(self.preset, self.config, self.segmenter, self.embedder,
                              "none" if self.no_settle else self.physics)
+        if self.workers is not None:
+            from assetmap.parallel import resolve_workers
+
+            resolve_workers(self.workers)  # a negative count fails here
+            cfg.fit_workers = self.workers
         assets = self.assets
         if self.grow or self.grow_into is not None or self.generator is not None:
             from assetmap import backends

@@ -19,6 +19,7 @@ import numpy as np
 
 from assetmap.assets.library import RAISED_CATEGORIES
 from assetmap.geometry.boxes import OrientedBox
+from assetmap.parallel import fork_map
 from assetmap.reconcile.clusters import Candidate
 from assetmap.reconcile.hulls import HullCache
 from assetmap.registration.model import ModelCache
@@ -26,9 +27,22 @@ from assetmap.registration.rerank import Evidence, explain
 from assetmap.stages.contracts import FitUpdate
 from assetmap.stages.retrieval import NOT_IN_LIBRARY, RetrievalStage
 from assetmap.tracking.slots import SlotState
-from assetmap.types import Registration
+from assetmap.types import Registration, Slot
 
 log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class _Job:
+    """One slot to fit: its state and slot now, its retrieved candidates, how to register."""
+
+    state: SlotState
+    slot: Slot
+    source: Any
+    scores: dict[str, float]
+    reg_config: Any
+    slab: bool
+    hints: dict[str, np.ndarray] | None
 
 
 @dataclass
@@ -87,14 +101,12 @@ class FittingStage:
         take (the segmenter finds them itself). ``unscaled``: slots whose registrations
         keep unit scale. ``hints``: slot -> asset id -> T_world_asset known beforehand
         (one more registration start, :func:`~assetmap.registration.rerank.rank_candidates`)."""
-        import open3d as o3d
-
         self.registration.floor_z = floor_z
         # Registration stands every asset on the floor (unless it solves for height too):
         # a monitor placed there is wrong by construction, so none is tried.
         unplaceable = frozenset() if self.registration.fit_z else RAISED_CATEGORIES
         t_start, r_start = time.perf_counter(), self.retrieval.elapsed_s
-        fitted = []
+        jobs = []
         for sid in sorted(slots):
             s = slots[sid]
             if not self._due(s, force):
@@ -104,29 +116,45 @@ class FittingStage:
             if category == NOT_IN_LIBRARY or category in unplaceable:
                 self.fits[sid] = SlotFit(s.version, s.n_points)
                 continue
-            fitted.append(sid)
-            # Seeded by the slot (ours and Open3D's global generator, which FGR's tuple test
-            # draws from), so a resumed run refits a slot exactly as the uninterrupted one.
-            o3d.utility.random.seed(sid)
             source, scores = self.retrieval.candidates_for(slot, category, floor_z, exclusive | unplaceable)
             slab = category in exclusive  # a door found in a wall: its own proportions, facing the room
             hold = slab or sid in unscaled
             reg_config = dataclasses.replace(self.registration, fit_scale=False) if hold else self.registration
-            try:
-                regs = explain(slot, self.models, source, reg_config, self.config.explain,
-                               np.random.default_rng(sid), self.evidence, (hints or {}).get(sid))
-            except ValueError as e:
-                log.debug("slot %d not fitted: %s", sid, e)
-                regs = []
-            if slab:
-                regs = [_facing_views(r, slot.views) for r in regs]
-            self.fits[sid] = SlotFit(s.version, s.n_points, [
+            jobs.append(_Job(s, slot, source, scores, reg_config, slab, (hints or {}).get(sid)))
+        # The slots' fits are independent (each seeded by its slot): shared among processes.
+        r_jobs = self.retrieval.elapsed_s
+        explained = fork_map(self._explain, jobs, self.config.fit_workers, cost=lambda j: len(j.slot.points_world))
+        self.retrieval.elapsed_s = r_jobs + sum(e[2] for e in explained)  # the children's queries too
+        for job, (regs, scores, _) in zip(jobs, explained, strict=True):
+            sid = job.state.slot_id
+            if job.slab:
+                regs = [_facing_views(r, job.slot.views) for r in regs]
+            self.fits[sid] = SlotFit(job.state.version, job.state.n_points, [
                 self._candidate(sid, part, reg, scores.get(reg.asset_id, 0.0)) for part, reg in enumerate(regs)])
+        fitted = [job.state.slot_id for job in jobs]
         for sid in [k for k in self.fits if k not in slots]:
             del self.fits[sid]
         total = time.perf_counter() - t_start
         retrieval_s = self.retrieval.elapsed_s - r_start
         return FitUpdate(tuple(fitted), retrieval_s, max(0.0, total - retrieval_s))
+
+    def _explain(self, job: _Job) -> tuple[list[Registration], dict[str, float], float]:
+        """One slot's registrations (:func:`~assetmap.registration.rerank.explain`), the
+        retrieval scores its candidate source gathered, and the seconds it spent in retrieval."""
+        import open3d as o3d
+
+        sid, r_start = job.state.slot_id, self.retrieval.elapsed_s
+        # Seeded by the slot (ours and Open3D's global generator, which FGR's tuple test
+        # draws from), so a resumed run refits a slot exactly as the uninterrupted one,
+        # in whichever process fits it.
+        o3d.utility.random.seed(sid)
+        try:
+            regs = explain(job.slot, self.models, job.source, job.reg_config, self.config.explain,
+                           np.random.default_rng(sid), self.evidence, job.hints)
+        except ValueError as e:
+            log.debug("slot %d not fitted: %s", sid, e)
+            regs = []
+        return regs, job.scores, self.retrieval.elapsed_s - r_start
 
     def _candidate(self, slot_id: int, part: int, reg: Registration, retrieval_score: float,
                    cand_id: int | None = None) -> Candidate:
