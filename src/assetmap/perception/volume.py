@@ -306,22 +306,33 @@ def _shell(object_points: np.ndarray, occupied: np.ndarray, structure: FusedStru
         return occupied
     cfg = structure.config
     h = structure.height(occupied)
-    keep = (h > cfg.floor_margin_m) & (h < cfg.max_object_height_m)
-    behind = np.zeros(len(occupied), bool)
+    idx = np.flatnonzero((h > cfg.floor_margin_m) & (h < cfg.max_object_height_m))
+    pts = occupied[idx]
+    on_wall = np.zeros(len(idx), bool)
+    behind = np.zeros(len(idx), bool)
     for w in structure.walls:
-        d = w.distance(occupied)
-        near = keep & (d < cfg.wall_band_m) & (d > -structure_depth_m)
-        if near.any():
-            hit = w.in_segments(occupied[near] @ w.tangent, margin=0.05)
-            idx = np.flatnonzero(near)[hit]
-            wall = np.abs(d[idx]) < cfg.wall_band_m
-            keep[idx[wall]] = False
-            behind[idx[~wall]] = True
-    cand = occupied[behind & keep]
-    if len(cand) and len(object_points):
-        dist, _ = cKDTree(object_points).query(cand, distance_upper_bound=radius_m)
-        keep[np.flatnonzero(behind & keep)[~np.isfinite(dist)]] = False
-    return occupied[keep]
+        d = w.distance(pts)
+        near = np.flatnonzero((d < cfg.wall_band_m) & (d > -structure_depth_m))
+        if len(near):
+            near = near[w.in_segments(pts[near] @ w.tangent, margin=0.05)]
+            wall = np.abs(d[near]) < cfg.wall_band_m
+            on_wall[near[wall]] = True
+            behind[near[~wall]] = True
+    keep = ~on_wall  # a voxel on any wall's surface is the wall's, whatever other walls say
+    cand = np.flatnonzero(behind & keep)
+    if len(cand):
+        # Object surface within the radius of a voxel behind a wall lies near that wall's
+        # plane: only that surface is searched.
+        near_wall = np.zeros(len(object_points), bool)
+        for w in structure.walls:
+            d = w.distance(object_points)
+            near_wall |= (d > -structure_depth_m - radius_m) & (d < radius_m)
+        linked = np.zeros(len(cand), bool)
+        if near_wall.any():
+            dist, _ = cKDTree(object_points[near_wall]).query(pts[cand], distance_upper_bound=radius_m)
+            linked = np.isfinite(dist)
+        keep[cand[~linked]] = False
+    return pts[keep]
 
 
 structure_depth_m = 0.25
@@ -437,13 +448,13 @@ def _flush_doors(surface: SurfaceVoxels, wall_mask: np.ndarray, structure: Fused
         odd = occupied & (np.linalg.norm(mean - ref, axis=1) > cfg.door_colour_distance)
         labels, n = ndimage.label(odd.reshape(shape), structure=np.ones((3, 3), bool))
         sizes = np.bincount(labels.ravel(), minlength=n + 1)
+        cell_label = labels.ravel()[flat]  # each voxel's region
         for lab in range(1, n + 1):
             if sizes[lab] * cell * cell < 0.3:  # under a third of a door's area
                 continue
-            cells = np.flatnonzero(labels.ravel() == lab)
-            keys = surface.keys[idx[np.isin(flat, cells)]]
-            if _door_sized(surface.points[np.isin(surface.keys, keys)], w, floor, cfg):
-                out.append(keys)
+            members = idx[cell_label == lab]  # surface voxels are unique: their keys select them
+            if _door_sized(surface.points[members], w, floor, cfg):
+                out.append(surface.keys[members])
     return out
 
 
