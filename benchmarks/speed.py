@@ -9,15 +9,19 @@ same frames; per-stage timing like the paper's table; scaling with map size; mem
      (3 cm voxels, 4 m): the dense step of Kimera, Hydra and Clio;
    - **assetmap**: ``run_sequence`` end to end (every stage, checkpoints, the final fit,
      settling, the output files): wall time / frames.
-2. Per-stage times per frame (mean +- std) and the final fit at ``finish``.
+2. Per-stage times per frame (mean +- std) and the final fit at ``finish``; the same run
+   again with every slot fit in the mapper's own process (``fit_workers=1``), which must
+   give the same map.
 3. Scaling: the per-frame cost of ``Mapper.add`` with 50, 500 and 2,000 fitted objects
    already in the map (slots and candidates far from the trajectory, out of view), and
    one reconciliation call at those sizes (incremental segmentation, see ``scaling``).
 4. Peak resident memory.
 
-    .venv/bin/python benchmarks/speed.py [--scene hallway] [--seed 0] [--stride 2]
+    .venv/bin/python benchmarks/speed.py [--scene hallway] [--seed 0] [--stride 2] [--name speed]
 
-Writes benchmarks/results/speed.json and speed.md.
+Writes benchmarks/results/NAME.json and NAME.md (``speed`` by default; the results for
+a 150-frame room, the size issue 17 was measured on: ``--scene unseen_office --stride 1
+--name speed_room``).
 """
 
 from __future__ import annotations
@@ -38,6 +42,7 @@ from assetmap.geometry.se3 import yaw_transform
 from assetmap.io.atomic import atomic_write_text, write_json
 from assetmap.io.folder import FolderSource
 from assetmap.mapper import Mapper
+from assetmap.parallel import resolve_workers
 from assetmap.pipeline import run_sequence
 from assetmap.reconcile.clusters import reconcile
 from assetmap.reconcile.scores import ExplanationScores
@@ -151,6 +156,7 @@ def main() -> None:
     ap.add_argument("--stride", type=int, default=2, help="map every N-th frame (the benchmark's protocol)")
     ap.add_argument("--sizes", nargs="+", type=int, default=[50, 500, 2000])
     ap.add_argument("--scaling-frames", type=int, default=40)
+    ap.add_argument("--name", default="speed", help="stem of the result files in benchmarks/results/")
     args = ap.parse_args()
 
     from assetmap.synth.sequence import SynthConfig, synthesize
@@ -178,6 +184,16 @@ def main() -> None:
     stage = {k: [r["timings"].get(k, 0.0) for r in per_frame] for k in stages}
     n_obj = max(1, len(result.scene.objects))
     fin = tm["finish"]
+    workers = resolve_workers(MapperConfig().fit_workers)
+    print("assetmap again, every fit in this process", flush=True)
+    serial_cfg = MapperConfig()
+    serial_cfg.fit_workers = 1
+    t = time.perf_counter()
+    serial = run_sequence(source, library, serial_cfg, CACHE / "runs" / "speed_serial" / seq.name)
+    serial_wall = time.perf_counter() - t
+    serial_reg = float(np.mean([r["timings"].get("registration", 0.0) for r in serial.timings["per_frame"]
+                                if r["skipped"] is None]))
+    same = [o.to_dict() for o in serial.scene.objects] == [o.to_dict() for o in result.scene.objects]
     print("scaling with map size", flush=True)
     scale_rows = scaling(library, frames[: args.scaling_frames], args.sizes)
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
@@ -193,18 +209,24 @@ def main() -> None:
         "floor_per_frame_s": floor_s, "tsdf_peer_per_frame_s": peer_s,
         "ratio_to_floor": e2e / floor_s, "ratio_to_tsdf_peer": e2e / peer_s,
         "stages_per_frame": {k: {"mean_s": float(np.mean(v)), "std_s": float(np.std(v))} for k, v in stage.items()},
+        "fit_workers": workers, "serial_end_to_end_per_frame_s": serial_wall / max(1, len(per_frame)),
+        "serial_registration_per_frame_s": serial_reg, "serial_finish_fit_s": serial.timings["finish"].get("fit"),
+        "serial_map_is_the_same": same,
         "finish_s": fin, "scaling": scale_rows, "scaling_50_to_2000": flat, "peak_rss_mb": peak_mb,
+        "peak_rss_fit_worker_mb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024,
         "load_average_1_5_15": list(os.getloadavg()),
     }
     OUT.mkdir(exist_ok=True)
-    write_json(OUT / "speed.json", data)
+    write_json(OUT / f"{args.name}.json", data)
     lines = [
-        f"# Speed ({seq.name}, every {args.stride}nd frame: {len(per_frame)} frames, {len(result.scene.objects)} objects)",
+        f"# Speed ({seq.name}, stride {args.stride}: {len(per_frame)} frames, {len(result.scene.objects)} objects)",
         "",
         f"Machine: {data['machine']}, {data['cpus']} CPUs, Python {data['python']}; load average at the end "
         f"{data['load_average_1_5_15'][1]:.1f} (5 min; other jobs may share the cores). The floor, the TSDF peer "
         "and assetmap were measured in this one process on the same frames. Per-frame stage times include the "
-        "slot fits that fall on that frame; `finish` is the final fit, reconciliation and settling.",
+        "slot fits that fall on that frame; `finish` is the final fit, reconciliation and settling. "
+        f"The slot fits were shared among {workers} processes (`fit_workers`); the serial rows ran every fit "
+        f"in the mapper's process ({'the same map' if same else 'a DIFFERENT map'}).",
         "",
         "| measure | time | target (first bar) |",
         "|---|---|---|",
@@ -214,11 +236,15 @@ def main() -> None:
         f"| end to end / floor | {data['ratio_to_floor']:.1f} | 4.5 (8) |",
         f"| end to end / TSDF peer | {data['ratio_to_tsdf_peer']:.1f} | 4 (8) |",
         f"| end to end, per object | {wall / n_obj:.2f} s | |",
+        f"| end to end, per frame, serial fits | {data['serial_end_to_end_per_frame_s'] * 1000:.0f} ms | |",
+        f"| registration, per frame, serial fits | {serial_reg * 1000:.1f} ms | |",
+        f"| finish: final fit, serial | {data['serial_finish_fit_s']:.2f} s | |",
         *(f"| {k}, per frame | {ms(v)} ms | |" for k, v in stage.items()),
         f"| finish: final fit | {fin.get('fit', 0):.2f} s | 1 s |",
         f"| finish: reconciliation | {fin.get('reconciliation', 0) * 1000:.1f} ms | |",
         f"| finish: settling | {fin.get('settling', 0):.2f} s | |",
-        f"| peak resident memory | {peak_mb:.0f} MB | |",
+        f"| peak resident memory | {peak_mb:.0f} MB (a fit worker: {data['peak_rss_fit_worker_mb']:.0f} MB, "
+        "mostly pages shared with the mapper) | |",
         "",
         "## Scaling with map size",
         "",
@@ -232,7 +258,7 @@ def main() -> None:
         "",
         "Retrieval query time against library size: see retrieval.md.",
     ]
-    atomic_write_text(OUT / "speed.md", "\n".join(lines) + "\n")
+    atomic_write_text(OUT / f"{args.name}.md", "\n".join(lines) + "\n")
     print("\n".join(lines))
 
 

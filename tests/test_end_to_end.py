@@ -47,19 +47,41 @@ def test_map_finds_the_objects(scene, library, synth_sequence, tmp_path):
 # Issue 10's first bar on the unseen split: furniture that is not in the library (held-out
 # families and sizes, third-party CAD models), rooms never tuned on. Measured on seed 0
 # (benchmarks/accuracy.py --split unseen, 2026-12-23, docs/benchmark-splits.md): strict F1
-# 0.82 / 0.71 / 0.58 and mIOU 0.75 / 0.68 / 0.70 (office, lounge, suite).
-UNSEEN_FIRST_BAR = {"strict_f1": 0.5, "miou": 0.4}
+# 0.78 / 0.73 / 0.55 and mIOU 0.78 / 0.67 / 0.73 (office, lounge, suite); Scan2CAD over the
+# split's objects 0.32 (5 / 8, 4 / 16, 4 / 17 aligned).
+UNSEEN_FIRST_BAR = {"strict_f1": 0.5, "miou": 0.4, "scan2cad": 0.3}
+UNSEEN_SCENES = ("unseen_office", "unseen_lounge", "unseen_suite")
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("scene", ["unseen_office", "unseen_lounge", "unseen_suite"])
-def test_unseen_furniture_is_mapped(scene, library, synth_sequence, tmp_path):
+@pytest.fixture(scope="module")
+def unseen_maps(library, synth_sequence, tmp_path_factory):
+    """Each unseen scene (seed 0) mapped with the default library: its evaluation."""
     from assetmap.assets.shared_furniture import find_furniture_dir
 
     if find_furniture_dir() is None:
         pytest.skip("the shared furniture models (../shared/data/furniture) are not here")
-    seq = synth_sequence(scene, seed=0)
-    result = run_sequence(FolderSource(seq, stride=2, poses="ground_truth"), library, MapperConfig(), tmp_path)
-    ev, _, _ = evaluate_map(result.scene, seq)
+    out = {}
+    for scene in UNSEEN_SCENES:
+        seq = synth_sequence(scene, seed=0)
+        result = run_sequence(FolderSource(seq, stride=2, poses="ground_truth"), library, MapperConfig(),
+                              tmp_path_factory.mktemp(scene))
+        out[scene] = evaluate_map(result.scene, seq)[0]
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scene", UNSEEN_SCENES)
+def test_unseen_furniture_is_mapped(scene, unseen_maps):
+    ev = unseen_maps[scene]
     assert ev.f1_strict >= UNSEEN_FIRST_BAR["strict_f1"], f"{scene}: strict F1 {ev.f1_strict:.2f}"
     assert ev.miou >= UNSEEN_FIRST_BAR["miou"], f"{scene}: mIOU {ev.miou:.2f}"
+
+
+@pytest.mark.slow
+def test_unseen_furniture_is_aligned_over_the_split(unseen_maps):
+    """Scan2CAD accuracy of the split: its objects within 20 cm / 20 degrees / 20 % of
+    their true pose and size, over all its objects."""
+    aligned = sum(round(c.scan2cad_acc * c.n_gt) for ev in unseen_maps.values() for c in ev.per_class.values())
+    total = sum(c.n_gt for ev in unseen_maps.values() for c in ev.per_class.values())
+    assert total >= 30  # the three rooms' chairs, tables and doors
+    assert aligned / total >= UNSEEN_FIRST_BAR["scan2cad"], f"Scan2CAD {aligned} / {total}"
