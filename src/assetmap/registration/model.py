@@ -90,6 +90,13 @@ class AssetModel:
         self.sub_normals = self.normals[self.sub]
         self.has_normals = bool(np.any(self.normals))
 
+    def prepare(self) -> AssetModel:
+        """Build what :meth:`nearest` builds on first use (its lookup table), now: a forked
+        fit worker then inherits it instead of building its own."""
+        if self._grid is None:
+            self._grid = _nearest_grid(self.points)
+        return self
+
     def nearest(self, q: np.ndarray, d_max: float) -> tuple[np.ndarray, np.ndarray]:
         """Approximate nearest samples of (N, 3) asset-frame points: (distances, indices).
 
@@ -101,9 +108,7 @@ class AssetModel:
         """
         if d_max > GRID_MARGIN_M:
             return self.tree.query(q, distance_upper_bound=d_max)
-        if self._grid is None:
-            self._grid = _nearest_grid(self.points)
-        origin, shape, table = self._grid
+        origin, shape, table = self.prepare()._grid
         cell = np.floor((q - origin) / GRID_CELL_M)
         inside = ((cell >= 0) & (cell < shape)).all(axis=1)
         dist = np.full(len(q), np.inf)

@@ -19,7 +19,7 @@ import numpy as np
 
 from assetmap.assets.library import RAISED_CATEGORIES
 from assetmap.geometry.boxes import OrientedBox
-from assetmap.parallel import fork_map
+from assetmap.parallel import fork_map, resolve_workers
 from assetmap.reconcile.clusters import Candidate
 from assetmap.reconcile.hulls import HullCache
 from assetmap.registration.model import ModelCache
@@ -122,9 +122,11 @@ class FittingStage:
             reg_config = dataclasses.replace(self.registration, fit_scale=False) if hold else self.registration
             jobs.append(_Job(s, slot, source, scores, reg_config, slab, (hints or {}).get(sid)))
         # The slots' fits are independent (each seeded by its slot): shared among processes.
+        if len(jobs) > 1 and resolve_workers(self.config.fit_workers) > 1:
+            self._prepare_models(jobs)
         r_jobs = self.retrieval.elapsed_s
         explained = fork_map(self._explain, jobs, self.config.fit_workers, cost=lambda j: len(j.slot.points_world))
-        self.retrieval.elapsed_s = r_jobs + sum(e[2] for e in explained)  # the children's queries too
+        self.retrieval.elapsed_s = r_jobs + sum(e[2] for e in explained)  # the workers' queries too
         for job, (regs, scores, _) in zip(jobs, explained, strict=True):
             sid = job.state.slot_id
             if job.slab:
@@ -137,6 +139,17 @@ class FittingStage:
         total = time.perf_counter() - t_start
         retrieval_s = self.retrieval.elapsed_s - r_start
         return FitUpdate(tuple(fitted), retrieval_s, max(0.0, total - retrieval_s))
+
+    def _prepare_models(self, jobs: list[_Job]) -> None:
+        """Build the models of every job's first candidates here, before the fit workers
+        are forked: they inherit them (a model a worker builds is gone with it). Asking
+        the candidate source now changes nothing: it answers the same again."""
+        for job in jobs:
+            for m in job.source(np.arange(job.slot.n_points)):
+                try:
+                    self.models.get(m.asset_id).prepare()
+                except ValueError:
+                    pass  # not in the library: the fit says so itself
 
     def _explain(self, job: _Job) -> tuple[list[Registration], dict[str, float], float]:
         """One slot's registrations (:func:`~assetmap.registration.rerank.explain`), the
