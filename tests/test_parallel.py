@@ -30,6 +30,12 @@ def test_shared_work_gives_the_serial_results_in_order_and_uses_the_children():
 
 
 @needs_fork
+def test_any_number_of_items_is_shared():
+    n = 40_000  # more indices than a pipe buffers
+    assert fork_map(lambda x: x * 3, range(n), workers=2) == [x * 3 for x in range(n)]
+
+
+@needs_fork
 def test_a_child_that_dies_costs_time_not_results():
     parent = os.getpid()
 
@@ -39,6 +45,22 @@ def test_a_child_that_dies_costs_time_not_results():
         return x * x
 
     assert fork_map(dies_in_a_child, range(12), workers=2) == [x * x for x in range(12)]
+
+
+@needs_fork
+def test_a_child_that_hangs_is_killed_at_the_deadline_and_its_items_computed_here(monkeypatch):
+    import time
+
+    monkeypatch.setattr(parallel, "MIN_DEADLINE_S", 1.0)
+    parent = os.getpid()
+
+    def hangs_in_a_child(x: int) -> int:
+        time.sleep(120 if os.getpid() != parent else 0.1)  # the child takes one while this one works
+        return -x
+
+    t = time.monotonic()
+    assert fork_map(hangs_in_a_child, range(6), workers=2) == [-x for x in range(6)]
+    assert 1.0 <= time.monotonic() - t < 10  # waited for the deadline, not for the child
 
 
 @needs_fork

@@ -14,11 +14,11 @@ caller as it would in a serial run.
 from __future__ import annotations
 
 import logging
+import multiprocessing
 import os
 import pickle
 import select
 import signal
-import struct
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -71,16 +71,14 @@ def fork_map(fn: Callable[[T], R], items: Sequence[T], workers: int,
     n = min(resolve_workers(workers), len(items))
     if n <= 1:
         return [fn(x) for x in items]
-    order = sorted(range(len(items)), key=lambda i: (-cost(items[i]), i)) if cost is not None else range(len(items))
-    queue_r, queue_w = os.pipe()
-    os.write(queue_w, b"".join(struct.pack("<I", i) for i in order))  # a few KB: within the pipe's buffer
-    os.close(queue_w)  # an empty queue then reads as its end
+    queue = _Queue(sorted(range(len(items)), key=lambda i: (-cost(items[i]), i)) if cost is not None
+                   else range(len(items)))
     children = []
     try:
         for _ in range(n - 1):
-            children.append(_spawn(fn, items, queue_r))
+            children.append(_spawn(fn, items, queue))
         t = time.perf_counter()
-        results: dict[int, R] = dict(_drain(fn, items, queue_r))
+        results: dict[int, R] = dict(_drain(fn, items, queue))
         deadline = time.monotonic() + max(MIN_DEADLINE_S, DEADLINE_FACTOR * (time.perf_counter() - t))
         for pid, fd in children:
             got = _collect(pid, fd, deadline)
@@ -89,7 +87,6 @@ def fork_map(fn: Callable[[T], R], items: Sequence[T], workers: int,
             else:
                 results.update(got)
     finally:
-        os.close(queue_r)
         for pid, fd in children:
             _reap(pid, fd)
     for i in range(len(items)):  # a failed child's items
@@ -98,17 +95,38 @@ def fork_map(fn: Callable[[T], R], items: Sequence[T], workers: int,
     return [results[i] for i in range(len(items))]
 
 
-def _drain(fn: Callable[[T], R], items: Sequence[T], queue: int):
+class _Queue:
+    """Item indices in the order they are to be taken, and the next one's position in
+    memory the forked processes share."""
+
+    def __init__(self, order) -> None:
+        ctx = multiprocessing.get_context("fork")
+        self.order = list(order)
+        self._next = ctx.RawValue("q", 0)
+        self._lock = ctx.Lock()
+
+    def take(self) -> int | None:
+        """The next item's index, or None when none is left (or the queue is stuck: a
+        process died holding it; whatever is left is computed by the caller)."""
+        if not self._lock.acquire(timeout=MIN_DEADLINE_S):
+            return None
+        try:
+            k = self._next.value
+            if k >= len(self.order):
+                return None
+            self._next.value = k + 1
+        finally:
+            self._lock.release()
+        return self.order[k]
+
+
+def _drain(fn: Callable[[T], R], items: Sequence[T], queue: _Queue):
     """(index, result) for each item index taken from the queue until it is empty."""
-    while True:
-        b = os.read(queue, 4)  # one index: the writes were whole, and a pipe read takes one whole
-        if len(b) < 4:
-            return
-        i = struct.unpack("<I", b)[0]
+    while (i := queue.take()) is not None:
         yield i, fn(items[i])
 
 
-def _spawn(fn: Callable[[T], R], items: Sequence[T], queue: int) -> tuple[int, int]:
+def _spawn(fn: Callable[[T], R], items: Sequence[T], queue: _Queue) -> tuple[int, int]:
     """Fork a child that takes items from the queue and sends ``pickle({index: fn(item)})``
     through a pipe: (pid, read fd)."""
     r, w = os.pipe()
