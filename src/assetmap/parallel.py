@@ -22,6 +22,7 @@ import signal
 import sys
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import TypeVar
 
 log = logging.getLogger(__name__)
@@ -80,15 +81,15 @@ def fork_map(fn: Callable[[T], R], items: Sequence[T], workers: int,
         t = time.perf_counter()
         results: dict[int, R] = dict(_drain(fn, items, queue))
         deadline = time.monotonic() + max(MIN_DEADLINE_S, DEADLINE_FACTOR * (time.perf_counter() - t))
-        for pid, fd in children:
-            got = _collect(pid, fd, deadline)
+        for child in children:
+            got = _collect(child, deadline)
             if got is None:
                 log.warning("a fitting worker failed: the items it took are computed here")
             else:
                 results.update(got)
     finally:
-        for pid, fd in children:
-            _reap(pid, fd)
+        for child in children:
+            _reap(child)
     for i in range(len(items)):  # a failed child's items
         if i not in results:
             results[i] = fn(items[i])
@@ -126,9 +127,16 @@ def _drain(fn: Callable[[T], R], items: Sequence[T], queue: _Queue):
         yield i, fn(items[i])
 
 
-def _spawn(fn: Callable[[T], R], items: Sequence[T], queue: _Queue) -> tuple[int, int]:
+@dataclass
+class _Child:
+    pid: int
+    fd: int  # the read end of its results pipe
+    reaped: bool = False  # waited for: its pid may name another process now
+
+
+def _spawn(fn: Callable[[T], R], items: Sequence[T], queue: _Queue) -> _Child:
     """Fork a child that takes items from the queue and sends ``pickle({index: fn(item)})``
-    through a pipe: (pid, read fd)."""
+    through a pipe."""
     r, w = os.pipe()
     pid = os.fork()
     if pid == 0:  # the child: never returns
@@ -146,21 +154,22 @@ def _spawn(fn: Callable[[T], R], items: Sequence[T], queue: _Queue) -> tuple[int
         finally:
             os._exit(code)
     os.close(w)
-    return pid, r
+    return _Child(pid, r)
 
 
-def _collect(pid: int, fd: int, deadline: float) -> dict | None:
+def _collect(child: _Child, deadline: float) -> dict | None:
     """A child's results, or None when it failed or missed the deadline."""
     chunks = []
     while True:
         left = deadline - time.monotonic()
-        if left <= 0 or not select.select([fd], [], [], left)[0]:
+        if left <= 0 or not select.select([child.fd], [], [], left)[0]:
             return None
-        chunk = os.read(fd, 1 << 20)
+        chunk = os.read(child.fd, 1 << 20)
         if not chunk:
             break
         chunks.append(chunk)
-    _, status = os.waitpid(pid, 0)
+    _, status = os.waitpid(child.pid, 0)
+    child.reaped = True
     if status != 0 or not chunks:
         return None
     try:
@@ -169,16 +178,19 @@ def _collect(pid: int, fd: int, deadline: float) -> dict | None:
         return None
 
 
-def _reap(pid: int, fd: int) -> None:
+def _reap(child: _Child) -> None:
     """Close the pipe and make sure the child is gone (killed if still running)."""
     try:
-        os.close(fd)
+        os.close(child.fd)
     except OSError:
         pass
+    if child.reaped:
+        return
     try:
-        done, _ = os.waitpid(pid, os.WNOHANG)
+        done, _ = os.waitpid(child.pid, os.WNOHANG)
         if done == 0:
-            os.kill(pid, signal.SIGKILL)
-            os.waitpid(pid, 0)
+            os.kill(child.pid, signal.SIGKILL)
+            os.waitpid(child.pid, 0)
     except ChildProcessError:
-        pass  # already reaped by _collect
+        pass
+    child.reaped = True

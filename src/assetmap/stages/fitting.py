@@ -4,7 +4,9 @@ them, explain each slot with one or several assets, and keep the results as cand
 A slot is fitted once it has been seen in ``slot_min_frames`` frames with
 ``slot_min_points`` points, and refitted when its point count grew by ``refit_growth``
 (``final_refit_growth`` at the end of the run). Every fit is seeded by its slot id, so a
-resumed run refits a slot exactly as the uninterrupted one.
+resumed run refits a slot exactly as the uninterrupted one, and the slots due at once can
+be shared among forked processes (``fit_workers``, :mod:`assetmap.parallel`) with the same
+result.
 """
 
 from __future__ import annotations
@@ -22,8 +24,9 @@ from assetmap.geometry.boxes import OrientedBox
 from assetmap.parallel import fork_map, resolve_workers
 from assetmap.reconcile.clusters import Candidate
 from assetmap.reconcile.hulls import HullCache
+from assetmap.registration.config import RegistrationConfig
 from assetmap.registration.model import ModelCache
-from assetmap.registration.rerank import Evidence, explain
+from assetmap.registration.rerank import CandidateSource, Evidence, explain
 from assetmap.stages.contracts import FitUpdate
 from assetmap.stages.retrieval import NOT_IN_LIBRARY, RetrievalStage
 from assetmap.tracking.slots import SlotState
@@ -38,9 +41,9 @@ class _Job:
 
     state: SlotState
     slot: Slot
-    source: Any
+    source: CandidateSource  # retrieval, asked by explain (its answers fill ``scores``)
     scores: dict[str, float]
-    reg_config: Any
+    reg_config: RegistrationConfig
     slab: bool
     hints: dict[str, np.ndarray] | None
 
