@@ -46,8 +46,8 @@ def test_map_finds_the_objects(scene, library, synth_sequence, tmp_path):
 
 # Issue 10's first bar on the unseen split: furniture that is not in the library (held-out
 # families and sizes, third-party CAD models), rooms never tuned on. Measured on seed 0
-# (benchmarks/accuracy.py --split unseen, 2026-12-23, docs/benchmark-splits.md): strict F1
-# 0.78 / 0.73 / 0.55 and mIOU 0.78 / 0.67 / 0.73 (office, lounge, suite); Scan2CAD over the
+# (benchmarks/accuracy.py --split unseen, 2026-12-24, docs/benchmark-splits.md): strict F1
+# 0.78 / 0.73 / 0.55 and mIOU 0.78 / 0.67 / 0.72 (office, lounge, suite); Scan2CAD over the
 # split's objects 0.32 (5 / 8, 4 / 16, 4 / 17 aligned).
 UNSEEN_FIRST_BAR = {"strict_f1": 0.5, "miou": 0.4, "scan2cad": 0.3}
 UNSEEN_SCENES = ("unseen_office", "unseen_lounge", "unseen_suite")
