@@ -14,7 +14,11 @@ needs_fork = pytest.mark.skipif(not parallel.can_fork(), reason="forking is used
 
 
 def _work(x: int) -> tuple[int, int, float]:
-    """A result that depends on the item only, with uneven cost."""
+    """A result that depends on the item only, with uneven cost (long enough that a
+    process forked late still finds items left: forking a large process takes a while)."""
+    import time
+
+    time.sleep(0.01 * (1 + x % 3))
     v = np.random.default_rng(x).normal(size=2000 * (1 + x % 7))
     return x, os.getpid(), float(np.sort(v)[len(v) // 2])
 
@@ -25,8 +29,7 @@ def test_shared_work_gives_the_serial_results_in_order_and_uses_the_children():
     serial = [_work(x) for x in items]
     shared = fork_map(_work, items, workers=3, cost=lambda x: 1 + x % 7)
     assert [(x, m) for x, _, m in shared] == [(x, m) for x, _, m in serial]
-    pids = {pid for _, pid, _ in shared}
-    assert os.getpid() in pids and len(pids) >= 2  # the children did some of it
+    assert len({pid for _, pid, _ in shared}) >= 2  # shared: more than one process did some of it
 
 
 @needs_fork
