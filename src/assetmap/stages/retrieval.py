@@ -80,6 +80,8 @@ class RetrievalStage:
 
         def source(indices: np.ndarray) -> list[AssetMatch]:
             nonlocal whole
+            if len(indices) == n and whole is not None:
+                return list(whole)  # asked again (the fitting stage asks before its workers fork)
             t = time.perf_counter()
             try:
                 embedder = self.retriever.embedder
