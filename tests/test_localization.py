@@ -14,6 +14,13 @@ from assetmap.geometry.camera import CameraIntrinsics
 from assetmap.geometry.se3 import invert, rot_z
 from assetmap.localization.config import LocalizationConfig
 from assetmap.localization.landmarks import WallLandmarks
+from assetmap.localization.manhattan import (
+    ManhattanConfig,
+    measure_axes,
+    observe_yaw,
+    turned,
+    vertical_normals,
+)
 from assetmap.localization.posegraph import PoseGraph, information
 from assetmap.localization.trajectory import read_tum, trajectory_errors, write_tum
 from assetmap.stages.fusion import FusionStage
@@ -249,6 +256,54 @@ def test_wall_landmarks_snap_to_the_building_axes_and_grow():
         np.degrees(a) + 90, abs=1e-6)
     assert lm.walls[0].extent[1] == pytest.approx(5.0, abs=0.2)
     assert lm.walls[0].offset == pytest.approx(2.0, abs=1e-6)  # the landmark does not drift
+
+
+# --- the building's axes as a compass ------------------------------------------------
+
+
+def test_a_frames_walls_give_the_axes_and_its_yaw_error(office):
+    """On the office's walls (along x and y): the axes to a tenth of a degree, and a
+    prediction turned by a few degrees is seen turned by as much."""
+    cfg = ManhattanConfig()
+    for T in walk()[::4]:
+        frame = render(office, [T], [T])[0]
+        axis, sigma = measure_axes(vertical_normals(frame, T, cfg), cfg)
+        assert abs((np.degrees(axis) + 45) % 90 - 45) < 0.1 and sigma < np.radians(0.3)
+        for turn in (-3.0, 1.0, 4.0):
+            obs = observe_yaw(vertical_normals(frame, turned(T, np.radians(turn)), cfg), 0.0, cfg)
+            assert np.degrees(obs.offset_rad) == pytest.approx(turn, abs=0.1)
+
+
+def test_surfaces_off_the_axes_give_no_axes_and_no_yaw():
+    cfg = ManhattanConfig()
+    rng = np.random.default_rng(3)
+    theta = rng.uniform(-np.pi, np.pi, 2000)  # a room of furniture at every angle
+    assert measure_axes(np.stack([np.cos(theta), np.sin(theta)], 1), cfg) is None
+    # One tall cabinet standing 5 degrees off, 200 normals: too few to be a wall.
+    a = np.radians(5.0) + rng.normal(0, 0.01, 200)
+    assert observe_yaw(np.stack([np.cos(a), np.sin(a)], 1), 0.0, cfg) is None
+
+
+def test_the_compass_holds_the_yaw_of_a_drifting_walk(office):
+    """1 degree of yaw drift per step: with the axes taken from the first frame and every
+    frame's walls observed against them, the yaw error stays under half of what map
+    alignment alone leaves."""
+    T_gt = walk()
+    frames = render(office, T_gt, drifted(T_gt, yaw_deg_per_step=1.0, xy_per_step=(0.01, -0.01)))
+    yaw = lambda T: np.degrees(np.arctan2(T[:, 1, 2], T[:, 0, 2]))  # noqa: E731
+    errors = {}
+    for on in (True, False):
+        config = LocalizationConfig(enabled=True)
+        config.manhattan.enabled = on
+        config.prior.yaw_deg_per_m, config.prior.xy_per_m = 4.0, 0.056
+        stage = run(frames, config)
+        T_r = stage.trajectory()[3]
+        errors[on] = np.abs((yaw(T_r) - yaw(T_gt) + 180) % 360 - 180)
+        if on:
+            assert stage.compass["axes_frame"] == 0
+            assert stage.compass["observed"] >= len(T_gt) - 3
+    assert errors[True].max() < 0.5 and errors[True].max() < 0.6 * errors[False].max(), (errors[True].round(2),
+                                                                                         errors[False].round(2))
 
 
 # --- pose graph and loop closure -----------------------------------------------------

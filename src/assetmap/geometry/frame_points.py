@@ -46,11 +46,11 @@ class FrameGeometry:
         R = frame.T_world_cam[:3, :3].astype(np.float32)
         t = frame.T_world_cam[:3, 3].astype(np.float32)
         pts = pts_cam @ R.T + t
-        normals = _normals(pts, valid)
+        normals = grid_normals(pts, valid)
         return cls(stride, pts.astype(np.float32), normals.astype(np.float32), valid)
 
 
-def _normals(pts: np.ndarray, valid: np.ndarray, smooth: int = 5, step: int = 2) -> np.ndarray:
+def grid_normals(pts: np.ndarray, valid: np.ndarray, smooth: int = 5, step: int = 2) -> np.ndarray:
     """(h, w, 3) unit normals of an organised point grid; zero where unknown.
 
     Sensor noise makes neighbour differences unreliable, so the points are first

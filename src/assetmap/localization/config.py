@@ -6,6 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from assetmap.localization.landmarks import LandmarkConfig
+from assetmap.localization.manhattan import ManhattanConfig
 from assetmap.localization.tracking import OdometryPrior, TrackingConfig
 
 
@@ -30,9 +31,13 @@ class GateConfig:
     nearest keyframes saw empty contradicts the map ..."""
     free_space_keyframes: int = 6
     """... those nearest keyframes."""
-    max_mahalanobis: float = 5.0
+    max_mahalanobis: float = 3.0
     """The correction from the odometry prediction, in the prediction's standard
-    deviations (the motion prior): a larger one is a wrong convergence."""
+    deviations (the motion prior): a larger one is a wrong convergence. At 5, on the
+    lounge (seed 1), frames crossing open space with only furniture in view were turned
+    2.3 degrees off by the map over 0.76 m steps, and the trajectory slid 0.25 m sideways;
+    3 kept their odometry there (strict F1 on refined poses 0.64 -> 0.75; over the
+    twelve benchmark runs, docs/localization.md)."""
     max_correction_m: float = 0.25
     """A frame is never moved further than this from its prediction, metres ..."""
     max_correction_deg: float = 5.0
@@ -99,6 +104,8 @@ class LocalizationConfig:
     """The odometry's uncertainty per increment (weighs it against the map)."""
     landmarks: LandmarkConfig = field(default_factory=LandmarkConfig)
     """Which walls of the fused map become fixed landmarks."""
+    manhattan: ManhattanConfig = field(default_factory=ManhattanConfig)
+    """The building's axes from the first frames, and each frame's yaw observed against them."""
     gate: GateConfig = field(default_factory=GateConfig)
     """When a refinement is trusted."""
     loops: LoopConfig = field(default_factory=LoopConfig)

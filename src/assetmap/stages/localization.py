@@ -5,13 +5,16 @@ Between the frame gate and fusion (``Mapper.add``):
 1. **prediction**: the last refined pose moved by the odometry increment,
    ``T_prev_refined @ inv(T_prev_odom) @ T_odom`` (an increment faster than
    ``gate.max_speed_mps`` is a jump: its translation is dropped);
-2. **tracking** (:mod:`assetmap.localization.tracking`): the frame's depth aligned to the
+2. **compass** (:mod:`assetmap.localization.manhattan`): the building's axes measured on
+   the first frames' walls; every later frame's walls, folded about them, observe its yaw
+   error, which updates the prediction's yaw and its variance;
+3. **tracking** (:mod:`assetmap.localization.tracking`): the frame's depth aligned to the
    TSDF rendered at the prediction, with the fused map's wall planes as landmarks, the
    odometry increment as a prior and degenerate directions left alone;
-3. **gate**: the refinement is kept only when it fits (inliers, fitness, RMSE), is
+4. **gate**: the refinement is kept only when it fits (inliers, fitness, RMSE), is
    conditioned, and stays within the motion prior; otherwise the frame keeps its
    prediction and is counted under its reason (``unrefined``);
-4. **revisits** (:mod:`assetmap.localization.loops`, :mod:`assetmap.localization.posegraph`):
+5. **revisits** (:mod:`assetmap.localization.loops`, :mod:`assetmap.localization.posegraph`):
    each new keyframe of the volume becomes a pose-graph node; a verified revisit adds a
    loop edge, the graph is optimised, the trajectory follows its keyframes, and when a
    keyframe moved more than ``loops.refuse_min_m`` the TSDF and the floor grid are
@@ -35,7 +38,7 @@ import numpy as np
 from assetmap.fusion.floor_grid import FloorGrid
 from assetmap.geometry.camera import CameraIntrinsics, unproject_depth
 from assetmap.geometry.se3 import invert
-from assetmap.localization import loops
+from assetmap.localization import loops, manhattan
 from assetmap.localization.config import LocalizationConfig
 from assetmap.localization.landmarks import WallLandmarks
 from assetmap.localization.posegraph import PoseGraph, information
@@ -91,6 +94,14 @@ class LocalizationStage:
         self._edge_var = np.zeros(6)  # increment variance accumulated since the last keyframe
         self._travel: list[float] = []  # path length at each graph node, metres
         self._path_m = 0.0
+        self._axis_var = 0.0  # the odometry's yaw variance since the first frame (the axes' budget)
+        self._axes_seen = 0  # frames that tried to measure the axes
+        self._axes_frames: list[list[float]] = []  # (axis, weight) of each frame that measured them
+        self._axes_fixed = False
+        self.compass: dict[str, Any] = {"axes_frame": None, "axes_frames": 0, "observed": 0, "turned_deg": 0.0}
+        """The Manhattan yaw observations: the first frame that measured the axes, how many
+        did, how many frames observed their yaw against them, and the sum of the turns
+        applied (degrees)."""
 
     @property
     def enabled(self) -> bool:
@@ -111,6 +122,7 @@ class LocalizationStage:
             T, status = T_odom, FIRST
         else:
             T, status = self._refine(frame, T_odom, structure)
+        self._measure_axes(frame, T)
         if status not in (REFINED, FIRST):
             self.unrefined.setdefault(status, []).append(frame.index)
         if self._T_refined:
@@ -146,6 +158,10 @@ class LocalizationStage:
         else:
             T_pred = T_prev @ inc
             var = self._pending_var + cfg.prior.variances(dist, turn)
+        # The odometry's yaw uncertainty since the first frame: tracked frames drift on the
+        # map as well (0.3-1 degree in the first 8 frames of the hallway and the lounge).
+        self._axis_var += float(cfg.prior.variances(dist, turn)[5])
+        T_pred, var = self._observe_yaw(frame, T_pred, var)
         result, reason = self._track(frame, T_pred, var, structure)
         if reason is None:
             self._pending_var = np.zeros(6)
@@ -154,6 +170,48 @@ class LocalizationStage:
         self._pending_var = var
         self._edge_var += cfg.prior.variances(dist, turn)
         return T_pred, "odometry jump" if jump else reason
+
+    def _measure_axes(self, frame: Frame, T_world_cam: np.ndarray) -> None:
+        """Measure the building's axes on this frame's walls while the odometry's yaw since
+        the first frame is still certain (``manhattan.axes_max_sigma_deg``); the estimate
+        is the frames' mean weighted by the precision of each (its own and its pose's).
+        When none of those frames saw walls, the first frame that does (within
+        ``axes_search_frames``) sets them alone."""
+        cfg = self.config.manhattan
+        if not cfg.enabled or self._axes_fixed:
+            return
+        self._axes_seen += 1
+        measured = manhattan.measure_axes(manhattan.vertical_normals(frame, T_world_cam, cfg), cfg)
+        if measured is not None:
+            axis, sigma = measured
+            self._axes_frames.append([float(axis), float(1.0 / (sigma ** 2 + self._axis_var))])
+            a = np.array(self._axes_frames)
+            self.landmarks.axis_rad = float(np.angle(np.sum(a[:, 1] * np.exp(4j * a[:, 0]))) / 4) % (np.pi / 2)
+            if self.compass["axes_frame"] is None:
+                self.compass["axes_frame"] = int(frame.index)
+            log.debug("building axes at %.2f degrees after frame %d", np.degrees(self.landmarks.axis_rad),
+                      frame.index)
+        window_over = (self._axis_var > np.radians(cfg.axes_max_sigma_deg) ** 2
+                       or self._axes_seen >= cfg.axes_max_frames)
+        if (window_over and self._axes_frames) or self._axes_seen >= cfg.axes_search_frames:
+            self._axes_fixed = True
+            self.compass["axes_frames"] = len(self._axes_frames)
+
+    def _observe_yaw(self, frame: Frame, T_pred: np.ndarray, var: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The prediction and its variances updated by the frame's walls' yaw against the
+        building's axes (a Kalman update of yaw alone); unchanged when nothing is seen."""
+        cfg = self.config.manhattan
+        if not cfg.enabled or not self._axes_fixed or not self._axes_frames:
+            return T_pred, var
+        obs = manhattan.observe_yaw(manhattan.vertical_normals(frame, T_pred, cfg), self.landmarks.axis_rad, cfg)
+        if obs is None or abs(obs.offset_rad) > cfg.max_innovation * np.sqrt(var[5] + obs.sigma_rad ** 2):
+            return T_pred, var
+        gain = var[5] / (var[5] + obs.sigma_rad ** 2)
+        var = var.copy()
+        var[5] *= 1.0 - gain
+        self.compass["observed"] += 1
+        self.compass["turned_deg"] += float(np.degrees(abs(gain * obs.offset_rad)))
+        return manhattan.turned(T_pred, -gain * obs.offset_rad), var
 
     def _track(self, frame: Frame, T_pred: np.ndarray, var: np.ndarray,
                structure: Perception | None) -> tuple[TrackResult | None, str | None]:
@@ -314,7 +372,9 @@ class LocalizationStage:
         return {"frames": n, "refined": max(0, n - unrefined - (1 if n else 0)),
                 "unrefined": {k: len(v) for k, v in sorted(self.unrefined.items())},
                 "keyframes": len(self.graph), "loops": len(self.graph.loops),
-                "wall_landmarks": len(self.landmarks.walls), "corrections": self.corrections}
+                "wall_landmarks": len(self.landmarks.walls), "corrections": self.corrections,
+                "axes_deg": None if self.landmarks.axis_rad is None else float(np.degrees(self.landmarks.axis_rad)),
+                "compass": dict(self.compass)}
 
     def seconds_per_frame(self) -> np.ndarray:
         """(N,) seconds each mapped frame's refinement took (loop closures included)."""
@@ -330,7 +390,9 @@ class LocalizationStage:
         idx, stamps, T_odom, T_ref = self.trajectory()
         meta = {"unrefined": self.unrefined, "corrections": self.corrections, "path_m": self._path_m,
                 "landmarks": self.landmarks.to_dict(),
-                "pending_var": self._pending_var.tolist(), "edge_var": self._edge_var.tolist()}
+                "pending_var": self._pending_var.tolist(), "edge_var": self._edge_var.tolist(),
+                "axis_var": self._axis_var, "axes_seen": self._axes_seen, "axes_frames": self._axes_frames,
+                "axes_fixed": self._axes_fixed, "compass": self.compass}
         out = {"index": idx, "stamp": stamps, "T_odom": T_odom, "T_refined": T_ref,
                "seconds": np.array(self._seconds, np.float64), "travel": np.array(self._travel, np.float64),
                "meta": np.array(json.dumps(meta)), **{f"graph_{k}": v for k, v in self.graph.state_arrays().items()}}
@@ -353,6 +415,11 @@ class LocalizationStage:
         self._path_m = float(meta["path_m"])
         self._pending_var = np.asarray(meta["pending_var"], float)
         self._edge_var = np.asarray(meta["edge_var"], float)
+        self._axis_var = float(meta.get("axis_var", 0.0))
+        self._axes_seen = int(meta.get("axes_seen", 0))
+        self._axes_frames = [list(a) for a in meta.get("axes_frames", [])]
+        self._axes_fixed = bool(meta.get("axes_fixed", False))
+        self.compass = dict(meta.get("compass", self.compass))
 
 
 def _with_translation(T: np.ndarray, t: np.ndarray) -> np.ndarray:
