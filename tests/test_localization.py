@@ -306,6 +306,19 @@ def test_the_compass_holds_the_yaw_of_a_drifting_walk(office):
                                                                                          errors[False].round(2))
 
 
+def test_without_walls_in_the_first_frames_the_first_frame_that_sees_them_sets_the_axes(office):
+    """Three views of the floor, turning 90 degrees each (past the axes' yaw budget), then
+    the walk: the walk's first frame measures the axes alone and the rest observe their yaw."""
+    floor = np.array([look([2.0, 2.4, 0.4], yaw, -60.0) for yaw in (0.0, 90.0, 180.0)])
+    T_gt = np.concatenate([floor, walk()])
+    frames = render(office, T_gt, T_gt)
+    config = LocalizationConfig(enabled=True)
+    stage = run(frames, config)
+    assert stage.compass["axes_frame"] == 3 and stage.compass["axes_frames"] == 1
+    assert abs((np.degrees(stage.landmarks.axis_rad) + 45) % 90 - 45) < 0.3
+    assert stage.compass["observed"] >= len(walk()) - 3
+
+
 # --- pose graph and loop closure -----------------------------------------------------
 
 

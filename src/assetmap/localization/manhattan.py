@@ -15,8 +15,8 @@ directions, the building's axes. Two uses:
 2. **A yaw observation per frame.** The frame's vertical normals at the predicted pose,
    folded modulo 90 degrees about the axes, give the prediction's yaw error directly,
    whatever the map holds. It is fused with the odometry prior (a Kalman update of the
-   yaw alone) before the frame is aligned to the map, so drift in yaw never accumulates
-   where walls are seen.
+   yaw alone) before the frame is aligned to the map, so where walls are seen the yaw
+   does not drift further from the truth than the axes' own error.
 
 Normals within ``window_deg`` of an axis are the inliers; furniture at other angles is
 ignored. A frame with too few inliers (open space, a non-rectilinear room) observes
