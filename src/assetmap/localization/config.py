@@ -34,7 +34,7 @@ class GateConfig:
     max_mahalanobis: float = 3.0
     """The correction from the odometry prediction, in the prediction's standard
     deviations (the motion prior): a larger one is a wrong convergence. At 5, on the
-    lounge (seed 1), frames crossing open space with only furniture in view were turned
+    lounge (seed 1), frames crossing open space with no wall in view were turned
     2.3 degrees off by the map over 0.76 m steps, and the trajectory slid 0.25 m sideways;
     3 kept their odometry there (strict F1 on refined poses 0.64 -> 0.75; over the
     twelve benchmark runs, docs/localization.md)."""
