@@ -62,7 +62,7 @@ class ManhattanConfig:
     (the length of their mean direction, folded modulo 90 degrees)."""
     window_deg: float = 6.0
     """A normal within this of an axis (at the predicted pose) is an inlier, degrees;
-    the window is then narrowed around the inliers' mean to ``window_deg / 2``."""
+    the window is then narrowed to ``window_deg / 2`` around the inliers' median."""
     effective_normals: int = 30
     """The inliers count as at most this many independent observations (neighbouring
     normals share their smoothing window and the wall's flatness)."""
@@ -103,7 +103,8 @@ class YawObservation:
 
 def vertical_normals(frame: Frame, T_world_cam: np.ndarray, config: ManhattanConfig) -> np.ndarray:
     """(N, 2) horizontal world-frame normals of ``frame``'s vertical surfaces seen from
-    ``T_world_cam`` (unit length in 3D; only those whose z is under ``vertical_max_nz``)."""
+    ``T_world_cam``: unit length in 3D, only those whose z is under ``vertical_max_nz``
+    and whose surface point is ``min_rise_m`` above the camera."""
     s = config.stride
     K = frame.intrinsics
     z = frame.depth_m[::s, ::s].astype(np.float64)
