@@ -314,7 +314,7 @@ def test_without_walls_in_the_first_frames_the_first_frame_that_sees_them_sets_t
     frames = render(office, T_gt, T_gt)
     config = LocalizationConfig(enabled=True)
     stage = run(frames, config)
-    assert stage.compass["axes_frame"] == 3 and stage.compass["axes_frames"] == 1
+    assert stage.compass["axes_frame"] == 3 and stage.summary()["compass"]["axes_frames"] == 1
     assert abs((np.degrees(stage.landmarks.axis_rad) + 45) % 90 - 45) < 0.3
     assert stage.compass["observed"] >= len(walk()) - 3
 

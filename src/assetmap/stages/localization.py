@@ -98,10 +98,9 @@ class LocalizationStage:
         self._axes_seen = 0  # frames that tried to measure the axes
         self._axes_frames: list[list[float]] = []  # (axis, weight) of each frame that measured them
         self._axes_fixed = False
-        self.compass: dict[str, Any] = {"axes_frame": None, "axes_frames": 0, "observed": 0, "turned_deg": 0.0}
+        self.compass: dict[str, Any] = {"axes_frame": None, "observed": 0, "turned_deg": 0.0}
         """The Manhattan yaw observations: the first frame that measured the axes, how many
-        did, how many frames observed their yaw against them, and the sum of the turns
-        applied (degrees)."""
+        frames observed their yaw against them, and the sum of the turns applied (degrees)."""
 
     @property
     def enabled(self) -> bool:
@@ -195,7 +194,6 @@ class LocalizationStage:
                        or self._axes_seen >= cfg.axes_max_frames)
         if (window_over and self._axes_frames) or self._axes_seen >= cfg.axes_search_frames:
             self._axes_fixed = True
-            self.compass["axes_frames"] = len(self._axes_frames)
 
     def _observe_yaw(self, frame: Frame, T_pred: np.ndarray, var: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The prediction and its variances updated by the frame's walls' yaw against the
@@ -374,7 +372,7 @@ class LocalizationStage:
                 "keyframes": len(self.graph), "loops": len(self.graph.loops),
                 "wall_landmarks": len(self.landmarks.walls), "corrections": self.corrections,
                 "axes_deg": None if self.landmarks.axis_rad is None else float(np.degrees(self.landmarks.axis_rad)),
-                "compass": dict(self.compass)}
+                "compass": {**self.compass, "axes_frames": len(self._axes_frames)}}
 
     def seconds_per_frame(self) -> np.ndarray:
         """(N,) seconds each mapped frame's refinement took (loop closures included)."""
